@@ -46,11 +46,13 @@ if TYPE_CHECKING:
 
 Function = TypeVar("Function", bound=Callable[..., Any])
 # Compiled on first call, cached on disk; divisions by zero give inf/NaN as numpy's do.
-jit = cast(Callable[[Function], Function], numba.njit(cache=True, error_model="numpy"))
+# Without numba's runtime (``_nrt=False``): the kernels allocate nothing (the caller owns
+# every array), and with the runtime each array passed to a helper costs a pair of atomic
+# reference counts per call, which was half of a period's time.
+_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "_nrt": False}
+jit = cast(Callable[[Function], Function], numba.njit(**_OPTIONS))
 # The small helpers are inlined into their callers by numba itself.
-inline = cast(
-    Callable[[Function], Function], numba.njit(cache=True, error_model="numpy", inline="always")
-)
+inline = cast(Callable[[Function], Function], numba.njit(inline="always", **_OPTIONS))
 
 # Rows of the per-joint table ``joint`` (rows, n).
 KIND, RATIO, EFFICIENCY, ROTOR, VISCOUS, COULOMB, MODEL_KT, PEAK, IS_CURRENT = range(9)
@@ -420,7 +422,7 @@ def _algebraic_current(r, j, reference, speed, joint, drive_run):
     return reference
 
 
-@jit
+@inline
 def _pullout(j, motor_speed, joint, pullout):
     """StepperDrive.pullout: np.interp on the table, 0 beyond its last speed."""
     magnitude = abs(motor_speed)
@@ -442,7 +444,7 @@ def _pullout(j, motor_speed, joint, pullout):
     return slope * (magnitude - speeds[k]) + torques[k]
 
 
-@jit
+@inline
 def _period(
     r,
     t,
@@ -817,17 +819,18 @@ def step_runs(
     scalars,
     pullout,
     table,
+    out_q,
+    out_qd,
+    out_current,
+    out_torque,
+    out_step_position,
+    out_step_rate,
+    out_stalled,
+    out_stall_time,
+    out_pullout_use,
 ):
-    """One control period of every run: the arrays of the next PlantState."""
-    out_q = np.empty_like(q)
-    out_qd = np.empty_like(q)
-    out_current = np.empty_like(q)
-    out_torque = np.empty_like(q)
-    out_step_position = np.empty_like(q)
-    out_step_rate = np.empty_like(q)
-    out_stalled = np.empty_like(stalled)
-    out_stall_time = np.empty_like(q)
-    out_pullout_use = np.empty_like(q)
+    """One control period of every run, into the arrays of the next PlantState (``out_*``,
+    which must not be the inputs)."""
     for r in range(q.shape[0]):
         _period(
             r,
@@ -858,17 +861,6 @@ def step_runs(
             out_stall_time,
             out_pullout_use,
         )
-    return (
-        out_q,
-        out_qd,
-        out_current,
-        out_torque,
-        out_step_position,
-        out_step_rate,
-        out_stalled,
-        out_stall_time,
-        out_pullout_use,
-    )
 
 
 @inline
@@ -880,7 +872,7 @@ def _cos_sin(angle: float) -> tuple[float, float]:
     return (1.0 - t_squared) * scale, (t * 2.0) * scale
 
 
-@jit
+@inline
 def _command(
     r,
     k,
@@ -1215,7 +1207,12 @@ class CompiledPlant:
         t = state.t
         substeps = self.plant.substeps
         table = self.table(t, t + (substeps - 1) * (dt / substeps))
-        q, qd, current, torque, position, rate, stalled, stall_time, use = step_runs(
+        shape = state.q.shape
+        q, qd, current, torque, position, rate, stall_time, use = (
+            np.empty(shape) for _ in range(8)
+        )
+        stalled = np.empty(shape, dtype=bool)
+        step_runs(
             t,
             dt,
             state.q,
@@ -1233,6 +1230,15 @@ class CompiledPlant:
             self.scalars,
             self.pullout,
             table,
+            q,
+            qd,
+            current,
+            torque,
+            position,
+            rate,
+            stalled,
+            stall_time,
+            use,
         )
         return PlantState(
             t + dt,
@@ -1275,8 +1281,8 @@ class CompiledPlant:
         kp = kv = np.zeros((runs, n))
         if isinstance(controller, ComputedTorque):
             control = COMPUTED_TORQUE
-            kp = np.array(np.broadcast_to(controller.kp, (runs, n)), dtype=float)
-            kv = np.array(np.broadcast_to(controller.kv, (runs, n)), dtype=float)
+            kp = np.array(np.broadcast_to(controller.kp, (runs, n)), dtype=float, order="C")
+            kv = np.array(np.broadcast_to(controller.kv, (runs, n)), dtype=float, order="C")
         elif isinstance(controller, OpenLoop):
             control = OPEN_LOOP
             middle[:, 0] = controller.tau
