@@ -170,6 +170,11 @@ def _report(summary: StreamSummary, json_output: bool) -> None:
             f"{summary.lateness_p99 * 1e6:.0f} us; compute p50 "
             f"{summary.compute_p50 * 1e6:.0f} us; loop CPU "
             f"{summary.cpu_per_cycle * 1e6:.0f} us/cycle"
+            + (
+                f" (+{summary.drives_cpu_per_cycle * 1e6:.0f} us for the simulated drives)"
+                if summary.drives_cpu_per_cycle
+                else ""
+            )
         ),
     )
     if summary.record:

@@ -5,19 +5,61 @@ frame to every other bus on the channel; a deepcopy of a :class:`can.Message` co
 20 us here, several times the rest of a frame's path, and a 1 kHz loop sends three to five
 frames a cycle. :class:`InProcessBus` is that same bus (same channels, same queues, so it
 talks to plain ``virtual`` buses in the same process) with the copy built field by field.
+
+A bus can also be served inline (:meth:`InProcessBus.serve_inline`): the frames waiting for
+it are answered in the thread of whoever next receives on the channel, before that receiver
+reads its own. The embedded default's simulated drives are served so: the loop's wait for
+its next deadline answers the cycle's SYNC, with no thread to wake and no interpreter lock
+to wait for, where a drive thread woken by each frame cost the loop its deadlines.
 """
 
 from __future__ import annotations
 
 import queue
+import threading
 import time
+from collections.abc import Callable
 
 import can
 from can.interfaces.virtual import VirtualBus
 
+# Buses served inline: the receive queue of a bus -> what answers the frames it holds.
+_served: dict[int, Callable[[], None]] = {}
+_answering = threading.local()
+
 
 class InProcessBus(VirtualBus):
     """A python-can ``virtual`` bus whose ``send`` copies frames without ``deepcopy``."""
+
+    def serve_inline(self, answer: Callable[[], None] | None) -> None:
+        """Have the frames waiting for this bus answered by ``answer()`` in the thread of
+        whoever next receives on the channel, before it reads its own frames (None: no
+        more). ``answer`` takes the frames off this bus (its ``recv``) and replies; a
+        receiver never waits for a reply that is owed to it. No answer runs inside
+        another: frames a reply sends to a second inline-served bus wait for the next
+        receive, or for that bus's own thread."""
+        if answer is None:
+            _served.pop(id(self.queue), None)
+        else:
+            _served[id(self.queue)] = answer
+
+    def shutdown(self) -> None:
+        _served.pop(id(self.queue), None)
+        super().shutdown()
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """:meth:`can.BusABC.recv`, after the answers owed by inline-served buses."""
+        if _served and not getattr(_answering, "active", False):
+            _answer_waiting(self)
+        if self._filters is not None:
+            return super().recv(timeout)
+        self._check_if_open()
+        try:
+            if timeout == 0:
+                return self.queue.get_nowait()
+            return self.queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
@@ -48,3 +90,18 @@ class InProcessBus(VirtualBus):
                 all_sent = False
         if not all_sent:
             raise can.CanOperationError("Could not send message to one or more recipients")
+
+
+def _answer_waiting(receiver: InProcessBus) -> None:
+    """Run the answer of every other inline-served bus on ``receiver``'s channel that has
+    frames waiting."""
+    _answering.active = True
+    try:
+        for bus_queue in receiver.channel:
+            if bus_queue is receiver.queue or not bus_queue.qsize():
+                continue
+            answer = _served.get(id(bus_queue))
+            if answer is not None:
+                answer()
+    finally:
+        _answering.active = False

@@ -34,7 +34,9 @@ _embedded_channels = itertools.count()
 @dataclass
 class EmbeddedBus:
     """The embedded default: the loop's bus and the simulated drives on the same virtual
-    channel, the drives served from a thread."""
+    channel, the drives answering inline: in the thread that next receives on the channel
+    (the loop's, as it waits for its deadline), with a thread of their own for the
+    heartbeats between (:meth:`SimulatedDrives.start_thread`)."""
 
     bus: can.BusABC
     drives: SimulatedDrives
@@ -56,7 +58,7 @@ def embedded_bus(robot: Robot) -> EmbeddedBus:
     loop_bus = InProcessBus(channel=channel)
     drive_bus = InProcessBus(channel=channel)
     drives = SimulatedDrives(robot, drive_bus)
-    return EmbeddedBus(loop_bus, drives, drives.start_thread())
+    return EmbeddedBus(loop_bus, drives, drives.start_thread(inline=True))
 
 
 @contextmanager
@@ -111,7 +113,20 @@ def run_stream(
         recorder = Recorder(sink, status=status).start()
         try:
             drives = build_drives(robot, network)
-            loop = StreamLoop(robot, trajectory, network, drives, mode, recorder, stop_request)
+            guest_cpu = None
+            if embedded is not None:
+                simulated = embedded.drives
+                guest_cpu = lambda: simulated.cpu_in(threading.get_ident())  # noqa: E731
+            loop = StreamLoop(
+                robot,
+                trajectory,
+                network,
+                drives,
+                mode,
+                recorder,
+                stop_request,
+                guest_cpu=guest_cpu,
+            )
             if on_ready is not None:
                 on_ready(embedded)
             summary = loop.run()

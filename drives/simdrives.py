@@ -74,10 +74,14 @@ class SimulatedDrives:
         self._expected: float | None = None  # when the next boundary is due
         self._held = np.zeros(len(self.joints))
         self._seen = [0] * len(self.joints)
-        self._ratios = np.array([joint.spec.gear.ratio for joint in self.joints])
-        counts = np.array([joint.spec.drive.encoder_counts for joint in self.joints], float)
-        self._count_angle = 2.0 * math.pi / counts  # one encoder count, motor side
+        self._ratios = [float(joint.spec.gear.ratio) for joint in self.joints]
+        # One encoder count, motor side.
+        self._count_angle = [
+            2.0 * math.pi / joint.spec.drive.encoder_counts for joint in self.joints
+        ]
         self.sync_clocked = False
+        self._cpu: dict[int, float] = {}  # thread -> CPU s spent answering in it (inline)
+        self._lock = threading.RLock()  # inline serving: the sender's thread and the ticks
         groups: dict[type[DriveEndpoint], list[DriveEndpoint]] = {}
         for endpoint in self.endpoints:
             groups.setdefault(type(endpoint), []).append(endpoint)
@@ -151,14 +155,14 @@ class SimulatedDrives:
         """The motor-side state every endpoint reports: encoder counts on the motor shaft
         (steppers too: the encoder sees lost steps), speeds, torques, currents."""
         state = self.state
-        motor_angle = self._ratios * state.q[0]
-        motor_angle = np.round(motor_angle / self._count_angle) * self._count_angle
-        motor_speed = self._ratios * state.qd[0]
+        q, qd = state.q[0].tolist(), state.qd[0].tolist()
+        torque, current = state.motor_torque[0].tolist(), state.current[0].tolist()
         for i, joint in enumerate(self.joints):
-            joint.motor_position = float(motor_angle[i])
-            joint.motor_velocity = float(motor_speed[i])
-            joint.motor_torque = float(state.motor_torque[0, i])
-            joint.motor_current = float(state.current[0, i])
+            ratio, count = self._ratios[i], self._count_angle[i]
+            joint.motor_position = round(ratio * q[i] / count) * count
+            joint.motor_velocity = ratio * qd[i]
+            joint.motor_torque = torque[i]
+            joint.motor_current = current[i]
 
     def _lockstep(self) -> None:
         """Unclocked protocols: step once every joint has a reference newer than the last step."""
@@ -178,23 +182,65 @@ class SimulatedDrives:
         tighten_timer_slack()
         while not stop.is_set():
             self.network.poll(poll)
-            now = self.clock()
-            for endpoint in self.endpoints:
-                endpoint.tick(now)
-            if not self.sync_clocked:
-                self._lockstep()
+            self._tick()
 
-    def start_thread(self) -> Callable[[], None]:
-        """Serve in a daemon thread; returns the function that stops it (and joins)."""
+    def answer(self) -> None:
+        """Answer every frame waiting now, then the heartbeats due (inline serving); the
+        CPU it takes is counted against the thread it ran in (:meth:`cpu_in`)."""
+        with self._lock:
+            begin = time.thread_time()
+            self.network.poll(0.0)
+            self._tick()
+            thread = threading.get_ident()
+            self._cpu[thread] = self._cpu.get(thread, 0.0) + time.thread_time() - begin
+
+    def cpu_in(self, thread: int) -> float:
+        """CPU seconds :meth:`answer` has spent in thread ``thread`` (a ``get_ident()``)."""
+        return self._cpu.get(thread, 0.0)
+
+    @property
+    def cpu(self) -> float:
+        """CPU seconds :meth:`answer` has spent, in every thread."""
+        return sum(self._cpu.values())
+
+    def _tick(self) -> None:
+        now = self.clock()
+        for endpoint in self.endpoints:
+            endpoint.tick(now)
+        if not self.sync_clocked:
+            self._lockstep()
+
+    def start_thread(self, inline: bool = False, tick: float = 0.002) -> Callable[[], None]:
+        """Serve in a daemon thread; returns the function that stops it (and joins).
+
+        ``inline``: the bus is an :class:`~drives.inprocess.InProcessBus` and every frame sent
+        to it is answered at once in the sender's thread (:meth:`answer`); the thread only
+        keeps the heartbeats and takes frames from other buses, every ``tick`` s. The
+        drives then never wait for a thread to be scheduled, or for the interpreter lock,
+        to answer a SYNC."""
         stop = threading.Event()
-        thread = threading.Thread(
-            target=self.serve, args=(stop,), name="armdrive-sim-drives", daemon=True
-        )
+        if inline:
+            self.network.bus.serve_inline(self.answer)  # type: ignore[attr-defined]
+
+            def serve_ticks() -> None:
+                while not stop.wait(tick):
+                    self.answer()
+
+            target: Callable[[], None] = serve_ticks
+        else:
+
+            def target() -> None:
+                self.serve(stop)
+
+        thread = threading.Thread(target=target, name="armdrive-sim-drives", daemon=True)
         thread.start()
 
         def halt() -> None:
             stop.set()
             thread.join(timeout=2.0)
+            if inline:  # the last frames sent (a stop's) still reach the drives
+                self.network.bus.serve_inline(None)  # type: ignore[attr-defined]
+                self.answer()
 
         return halt
 

@@ -93,7 +93,8 @@ class StreamSummary:
     lateness_max: float = math.nan
     compute_p50: float = math.nan
     compute_p99: float = math.nan
-    cpu_per_cycle: float = math.nan
+    cpu_per_cycle: float = math.nan  # the loop's own CPU, s per cycle
+    drives_cpu_per_cycle: float = 0.0  # simulated drives answered in the loop's thread
     dropped_records: int = 0
 
     @property
@@ -124,6 +125,7 @@ class StreamSummary:
                 "compute_p50": self.compute_p50,
                 "compute_p99": self.compute_p99,
                 "cpu_per_cycle": self.cpu_per_cycle,
+                "drives_cpu_per_cycle": self.drives_cpu_per_cycle,
             },
             "dropped_records": self.dropped_records,
         }
@@ -145,7 +147,11 @@ class StreamLoop:
         recorder: Recorder | None = None,
         stop_request: threading.Event | None = None,
         clock: Callable[[], float] = time.monotonic,
+        guest_cpu: Callable[[], float] | None = None,
     ) -> None:
+        """``guest_cpu()``, called in the loop's thread, is the CPU time simulated drives
+        served inline (:meth:`drives.simdrives.SimulatedDrives.answer`) have spent in it so
+        far: it is reported apart from the loop's own."""
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.robot = robot
@@ -156,6 +162,7 @@ class StreamLoop:
         self.recorder = recorder
         self.stop_request = stop_request or threading.Event()
         self.clock = clock
+        self.guest_cpu = guest_cpu or (lambda: 0.0)
         spec = robot.spec
         self.period = 1.0 / trajectory.rate
         control = spec.control
@@ -264,6 +271,7 @@ class StreamLoop:
         gc.collect()
         gc.disable()
         cpu_start = time.thread_time()
+        guest_start = self.guest_cpu()
         t0 = clock() + period
         k = 0
         previous = 0  # the last cycle whose references went out
@@ -273,6 +281,8 @@ class StreamLoop:
             deadline = t0 + k * period
             try:
                 remaining = deadline - clock()
+                if remaining <= 0:  # late: still take the frames that are waiting
+                    network.poll(0.0)
                 while remaining > 0:
                     network.poll(remaining)
                     remaining = deadline - clock()
@@ -377,11 +387,13 @@ class StreamLoop:
                 )
             k += 1
         cpu = time.thread_time() - cpu_start
+        guest = self.guest_cpu() - guest_start
         if collecting:
             gc.enable()
         summary.cycles = cycles
         self._stop_all(summary)
-        summary.cpu_per_cycle = cpu / max(cycles, 1)
+        summary.cpu_per_cycle = (cpu - guest) / max(cycles, 1)
+        summary.drives_cpu_per_cycle = guest / max(cycles, 1)
         _timing(summary, lateness, compute)
         summary.clamped = sum(d.counters.clamped for d in drives)
         summary.undecodable_frames = network.undecodable

@@ -61,6 +61,28 @@ def test_closed_loop_streams_the_whole_plan_within_the_bound(name: str) -> None:
             assert error <= 1.5 * bound, (joint.name, error, bound)
 
 
+def test_the_embedded_drives_answer_in_the_loops_thread_and_their_cpu_is_counted_apart() -> None:
+    """The embedded default's drives answer each cycle's frames inline, in the loop's thread
+    as it waits for its next deadline: no thread switch, no wait for the interpreter lock.
+    Their CPU is reported apart from the loop's own."""
+    bot = robot("example_3a", patient=True)
+    built: list[EmbeddedBus] = []
+
+    def ready(embedded: EmbeddedBus | None) -> None:
+        assert embedded is not None
+        built.append(embedded)
+
+    summary = run_stream(bot, on_ready=ready)
+    drives = built[0].drives
+    in_loop = drives.cpu_in(threading.get_ident())
+    assert summary.faults == [], summary.faults
+    assert summary.drives_cpu_per_cycle > 0.0 and summary.cpu_per_cycle > 0.0
+    assert summary.drives_cpu_per_cycle * summary.cycles <= in_loop
+    # the heartbeat thread's share: a few answers between cycles, not the cycles' work
+    assert drives.cpu - in_loop < 0.25 * in_loop, (drives.cpu, in_loop)
+    assert drives.steps >= summary.cycles - 1  # every cycle moved the arm
+
+
 @pytest.mark.parametrize("name", SIZED)
 def test_open_loop_streams_the_plan_until_done_or_its_error_limit(name: str) -> None:
     """Open loop has no feedback to correct a drift (section 6): it runs the whole plan, or
@@ -244,6 +266,24 @@ def test_missing_feedback_stops_the_run() -> None:
     cycles = bot.spec.stream.feedback_timeout_cycles
     cause = dropped[0] + (cycles + 2) / bot.spec.trajectory.rate
     assert_stopped_every_drive(bot, watch, cause)
+
+
+class _SlowStopRequest(threading.Event):
+    """A stop request whose check takes longer than a period: every cycle starts late."""
+
+    def is_set(self) -> bool:
+        time.sleep(1.2e-3)
+        return super().is_set()
+
+
+def test_cycles_that_start_late_still_take_the_feedback_waiting_for_them() -> None:
+    """A late cycle has no time to wait for frames, but the feedback already on the bus is
+    still read: lateness is missed deadlines, not missing feedback (the default rule of 3)."""
+    bot = robot("dc_arm", error_bound_multiple=1000)
+    summary = run_stream(bot, stop_request=_SlowStopRequest())
+    assert summary.faults == [], summary.faults
+    assert summary.missed_deadlines > summary.planned_cycles // 4  # they were late
+    assert summary.cycles > 100
 
 
 def test_an_odrive_axis_error_stops_the_run() -> None:
