@@ -26,7 +26,8 @@ import logging
 import math
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar
 
@@ -79,6 +80,8 @@ class Network:
         self.bus_errors = 0
         self.last_error: str | None = None
         self._logged_undecodable = False
+        self._batch: list[str] | None = None  # a batch's < send > elements, to write
+        self._write_raw = _socketcand_writer(bus)
 
     def subscribe(self, can_id: int, callback: Subscriber) -> None:
         self._subscribers.setdefault(can_id, []).append(callback)
@@ -93,19 +96,47 @@ class Network:
         self._taps.append(tap)
 
     def send(self, message: can.Message) -> None:
-        """The one place frames leave: counted, tapped, then written to the bus."""
-        import can
-
+        """The one place frames leave: counted, tapped, then written to the bus (or, in a
+        :meth:`batch` on a ``socketcand`` bus, written when the batch ends)."""
         message.timestamp = self.clock()
         for tap in self._taps:
             tap(message, Direction.TX)
-        try:
+        if self._batch is not None:
+            self._batch.append(_socketcand_send(message))
+            return
+        with self._bus_errors("send"):
             self.bus.send(message)
+        self.sent += 1
+
+    @contextmanager
+    def batch(self) -> Iterator[None]:
+        """On a ``socketcand`` bus, the frames sent in the block leave together at its end,
+        in order, in one write (one TCP segment) where python-can's client writes each on
+        its own, a system call and a wake-up of the server per frame. Any other bus sends
+        each frame as it comes."""
+        if self._write_raw is None or self._batch is not None:  # nested: the outer one sends
+            yield
+            return
+        self._batch = []
+        try:
+            yield
+        finally:
+            held, self._batch = self._batch, None
+            if held:
+                with self._bus_errors("send"):
+                    self._write_raw("".join(held))
+                self.sent += len(held)
+
+    @contextmanager
+    def _bus_errors(self, what: str) -> Iterator[None]:
+        import can
+
+        try:
+            yield
         except (can.CanError, OSError) as exc:  # socketcand's client raises BrokenPipe
             self.bus_errors += 1
-            self.last_error = f"bus error on send: {exc}"
+            self.last_error = f"bus error on {what}: {exc}"
             raise DriveError(self.last_error) from None
-        self.sent += 1
 
     def dispatch(self, message: can.Message) -> None:
         """Hand a received frame to its subscribers; undecodable frames are only counted."""
@@ -160,6 +191,23 @@ class Network:
             if remaining <= 0:
                 raise DriveTimeoutError(f"no answer within {timeout:g} s: {what}")
             self.poll(min(remaining, 0.01))
+
+
+def _socketcand_writer(bus: can.BusABC) -> Callable[[str], None] | None:
+    """python-can's socketcand client's raw write (its ``send`` is one such write per
+    frame), or None for any other bus."""
+    from can.interfaces.socketcand import SocketCanDaemonBus
+
+    if isinstance(bus, SocketCanDaemonBus):
+        return getattr(bus, "_tcp_send", None)
+    return None
+
+
+def _socketcand_send(message: can.Message) -> str:
+    """The ``< send ID LEN BYTES >`` python-can's socketcand client writes for ``message``."""
+    from can.interfaces.socketcand.socketcand import convert_can_message_to_ascii_message
+
+    return convert_can_message_to_ascii_message(message)
 
 
 class DriveState(enum.Enum):

@@ -98,8 +98,9 @@ class SimulatedDrives:
         under the references held over it, every endpoint reports the state at this
         instant, and the references received for the next interval take hold."""
         self.advance()
-        for endpoint in self.endpoints:
-            endpoint.sample()
+        with self.network.batch():
+            for endpoint in self.endpoints:
+                endpoint.sample()
         self.latch()
 
     def advance(self) -> None:
@@ -140,8 +141,9 @@ class SimulatedDrives:
     def step(self) -> None:
         """One boundary of an unclocked protocol (ODrive): move, report, take hold."""
         self.advance()
-        for endpoint in self.endpoints:
-            endpoint.after_step()
+        with self.network.batch():
+            for endpoint in self.endpoints:
+                endpoint.after_step()
         self.latch()
 
     def _force_stall(self) -> None:

@@ -428,20 +428,22 @@ class StreamLoop:
         planned_speed: list[float],
     ) -> list[float]:
         """Turn joint torques into each drive's reference and send them, then the cycle
-        frames of each protocol. Returns what each drive was sent (SI, motor side)."""
+        frames of each protocol, all in one batch (one write on a socketcand bus). Returns
+        what each drive was sent (SI, motor side)."""
         sent = []
         references = self.references
-        for i, drive in enumerate(self.drives.drives):
-            kind = drive.reference_kind
-            if kind == "velocity":
-                value = references.motor_velocity(i, planned_speed[i])
-            else:
-                value = references.motor_torque(i, torque[i], speeds[i], acceleration[i])
-                if kind == "current":
-                    value = references.current(i, value)
-            sent.append(drive.command(value))
-        for cls, group in self.drives.by_protocol.items():
-            cls.end_of_cycle(self.network, group)
+        with self.network.batch():
+            for i, drive in enumerate(self.drives.drives):
+                kind = drive.reference_kind
+                if kind == "velocity":
+                    value = references.motor_velocity(i, planned_speed[i])
+                else:
+                    value = references.motor_torque(i, torque[i], speeds[i], acceleration[i])
+                    if kind == "current":
+                        value = references.current(i, value)
+                sent.append(drive.command(value))
+            for cls, group in self.drives.by_protocol.items():
+                cls.end_of_cycle(self.network, group)
         return sent
 
     def _fault(self, summary: StreamSummary, cycle: int, reason: str) -> None:

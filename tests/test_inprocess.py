@@ -107,3 +107,18 @@ def test_inline_answers_are_not_nested_and_filters_still_apply() -> None:
         assert first == [0x10] and second == [0x10, 0x11]
         assert loop.recv(timeout=0.0) is not None  # b's 0x11; its 0x12 is filtered out
         assert loop.recv(timeout=0.0) is None
+
+
+def test_a_network_batch_on_a_virtual_bus_sends_each_frame_as_it_comes() -> None:
+    from drives.drive import Network
+
+    with (
+        InProcessBus(channel="batch-test") as sender,
+        InProcessBus(channel="batch-test") as receiver,
+    ):
+        network = Network(sender)
+        with network.batch():
+            network.send(can.Message(arbitration_id=0x80, is_extended_id=False))
+            got = receiver.recv(timeout=0.0)
+            assert got is not None and got.arbitration_id == 0x80
+        assert network.sent == 1

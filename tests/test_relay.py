@@ -668,3 +668,35 @@ def test_armdrive_bus_serve_refuses_a_non_loopback_host() -> None:
     assert result.returncode == 2
     assert len(result.stderr.strip().splitlines()) == 1
     assert "loopback only" in result.stderr
+
+
+def test_a_network_batch_is_one_write_and_arrives_whole_and_in_order(
+    buses: list[can.BusABC], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """drives.drive.Network.batch: a cycle's frames in one TCP write on a socketcand bus."""
+    from drives.drive import Network
+
+    sender, receiver = buses[0], buses[1]
+    writes: list[str] = []
+    write = sender._tcp_send  # type: ignore[attr-defined]
+
+    def counted(text: str) -> None:
+        writes.append(text)
+        write(text)
+
+    monkeypatch.setattr(sender, "_tcp_send", counted)
+    network = Network(sender)
+    frames = [frame(0x201, b"\x0f\x00\x10\x27"), frame(0x202, b"\x0f\x00"), frame(0x080)]
+    with network.batch():
+        for message in frames:
+            network.send(message)
+        assert writes == []  # held until the batch ends
+    assert len(writes) == 1 and writes[0].count("< send ") == 3
+    got = receive(receiver, 3)
+    assert [(m.arbitration_id, bytes(m.data)) for m in got] == [
+        (m.arbitration_id, bytes(m.data)) for m in frames
+    ]
+    assert network.sent == 3
+    network.send(frames[0])  # outside a batch: written at once
+    assert len(writes) == 2
+    assert receive(receiver, 1)[0].arbitration_id == 0x201
