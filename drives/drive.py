@@ -204,10 +204,16 @@ def _socketcand_writer(bus: can.BusABC) -> Callable[[str], None] | None:
 
 
 def _socketcand_send(message: can.Message) -> str:
-    """The ``< send ID LEN BYTES >`` python-can's socketcand client writes for ``message``."""
-    from can.interfaces.socketcand.socketcand import convert_can_message_to_ascii_message
-
-    return convert_can_message_to_ascii_message(message)
+    """The ``< send ID LEN BYTES >`` element python-can's socketcand client writes for
+    ``message`` (each byte as two hex digits, where it writes one or two: the server reads
+    both)."""
+    can_id = message.arbitration_id
+    if message.is_extended_id:
+        ident = f"{can_id & 0x1FFFFFFF:08X}"
+    else:
+        ident = f"{can_id & 0x7FF:03X}"
+    length = message.dlc
+    return f"< send {ident} {length:X} {message.data[:length].hex(' ')} >"
 
 
 class DriveState(enum.Enum):

@@ -700,3 +700,22 @@ def test_a_network_batch_is_one_write_and_arrives_whole_and_in_order(
     network.send(frames[0])  # outside a batch: written at once
     assert len(writes) == 2
     assert receive(receiver, 1)[0].arbitration_id == 0x201
+
+
+@settings(
+    max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(sent=st.lists(messages(), min_size=1, max_size=6))
+def test_any_frames_sent_in_a_batch_arrive_intact(
+    pair: tuple[can.BusABC, can.BusABC], sent: list[can.Message]
+) -> None:
+    from drives.drive import Network
+
+    network = Network(pair[0])
+    with network.batch():
+        for message in sent:
+            network.send(message)
+    got = receive(pair[1], len(sent))
+    assert [(m.arbitration_id, m.is_extended_id, bytes(m.data)) for m in got] == [
+        (m.arbitration_id, m.is_extended_id, bytes(m.data)) for m in sent
+    ]
