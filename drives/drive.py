@@ -208,10 +208,7 @@ def _socketcand_send(message: can.Message) -> str:
     ``message`` (each byte as two hex digits, where it writes one or two: the server reads
     both)."""
     can_id = message.arbitration_id
-    if message.is_extended_id:
-        ident = f"{can_id & 0x1FFFFFFF:08X}"
-    else:
-        ident = f"{can_id & 0x7FF:03X}"
+    ident = f"{can_id & 0x1FFFFFFF:08X}" if message.is_extended_id else f"{can_id & 0x7FF:03X}"
     length = message.dlc
     return f"< send {ident} {length:X} {message.data[:length].hex(' ')} >"
 
