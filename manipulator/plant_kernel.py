@@ -5,9 +5,12 @@ The same equations, term for term and in the same order of operations, as the nu
 the start of each control period, the exact current-loop paths and their moment-matched RK4
 stage currents, the friction and gear-loss smoothing, the gear-loss rule judged twice, the
 disturbances. Written over scalars for one run at a time, so a period costs no allocation:
-:meth:`CompiledPlant.step` is :meth:`Plant.step` for every run, :meth:`CompiledPlant.run`
-the whole closed loop of :func:`manipulator.simulation.simulate` (controller eq 6.1 or 6.3
-at the control rate, held, and the plant) over a range of control periods.
+:meth:`CompiledPlant.step` is :meth:`Plant.step` for every run, :func:`run_periods` the
+whole closed loop of :func:`manipulator.simulation.simulate` (controller eq 6.1 or 6.3 at
+the control rate, held, and the plant) over a range of control periods for a share of the
+runs; it holds no GIL, so a Monte Carlo runs its shares (:func:`shares`) on every CPU.
+The kernels are compiled without numba's runtime: they allocate nothing, and no array
+reference is counted in a period.
 
 Supported: two-link arms in the closed form (every shipped config) with any mix of
 brushless, dc and stepper joints and every disturbance kind. :func:`unsupported` names the
@@ -24,6 +27,7 @@ a current by an ulp), where this one stops per joint.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TypeVar, cast
 
@@ -53,6 +57,8 @@ _OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "_nrt": False
 jit = cast(Callable[[Function], Function], numba.njit(**_OPTIONS))
 # The small helpers are inlined into their callers by numba itself.
 inline = cast(Callable[[Function], Function], numba.njit(inline="always", **_OPTIONS))
+# The closed loop, without the GIL: its runs are shared out over threads.
+loop = cast(Callable[[Function], Function], numba.njit(nogil=True, **_OPTIONS))
 
 # Rows of the per-joint table ``joint`` (rows, n).
 KIND, RATIO, EFFICIENCY, ROTOR, VISCOUS, COULOMB, MODEL_KT, PEAK, IS_CURRENT = range(9)
@@ -800,6 +806,11 @@ def _period(
     out_stall_time[r, 0], out_stall_time[r, 1] = stall_time0, stall_time1
 
 
+# _period compiled on its own for step_runs: inlining it there too would double the time
+# numba takes to compile the kernels, for a path whose cost is in Python anyway.
+_period_once = jit(cast(Any, _period).py_func)
+
+
 @jit
 def step_runs(
     t,
@@ -832,7 +843,7 @@ def step_runs(
     """One control period of every run, into the arrays of the next PlantState (``out_*``,
     which must not be the inputs)."""
     for r in range(q.shape[0]):
-        _period(
+        _period_once(
             r,
             t,
             dt,
@@ -946,8 +957,11 @@ def _command(
         )
 
 
-@jit
+@loop
 def run_periods(
+    begin,
+    end,
+    part,
     first,
     last,
     t,
@@ -990,17 +1004,18 @@ def run_periods(
     torque_trace,
     keep,
 ):
-    """Control periods ``first`` to ``last`` (exclusive) of every run, from the state at
-    time ``t`` (updated in place), as simulation._run_batch does them: measure, command
-    (period 0 uses ``command``), step, fold the errors and torques in. Returns the time
-    after the last period."""
-    runs = q.shape[0]
+    """Control periods ``first`` to ``last`` (exclusive) of runs ``begin`` to ``end``, from
+    the state at time ``t`` (updated in place), as simulation._run_batch does them: measure,
+    command (period 0 uses ``command``), step, fold the errors and torques in, and |E| into
+    ``envelope[part]`` (``(parts, K + 1, n)``: one per share of the runs that runs in a
+    thread of its own; the caller takes the maximum over them). Returns the time after the
+    last period."""
     resolution = joint[ENCODER]
     period = scalars[CONTROL_PERIOD]
     smoothing = scalars[SMOOTHING]
     has_stepper = scalars[HAS_STEPPER] != 0.0
     t_end = t
-    for r in range(runs):
+    for r in range(begin, end):
         t_run = t
         for k in range(first, last):
             if k > 0:
@@ -1079,7 +1094,7 @@ def run_periods(
                 error = abs(reference_q[k + 1, j] - q[r, j])
                 max_error[r, j] = _maximum(max_error[r, j], error)
                 sum_squares[r, j] += error * error
-                envelope[k + 1, j] = _maximum(envelope[k + 1, j], error)
+                envelope[part, k + 1, j] = _maximum(envelope[part, k + 1, j], error)
                 torque = motor_torque[r, j]
                 peak_torque[r, j] = _maximum(peak_torque[r, j], abs(torque))
                 torque_squares[r, j] += torque * torque
@@ -1090,6 +1105,22 @@ def run_periods(
                     torque_trace[k + 1, j] = torque
         t_end = t_run
     return t_end
+
+
+SHARES_PER_THREAD = 4  # shares of a batch's runs per thread: a slow thread delays the end less
+
+
+def threads() -> int:
+    """The threads :func:`run_periods` is run on: one per CPU this process may use."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def shares(runs: int) -> list[tuple[int, int]]:
+    """``runs`` runs split into contiguous shares (first, end) for :func:`run_periods`."""
+    parts = min(runs, SHARES_PER_THREAD * threads())
+    return [(part * runs // parts, (part + 1) * runs // parts) for part in range(parts)]
 
 
 # --- the plant packed for the kernels ---------------------------------------------------------

@@ -15,7 +15,10 @@ stalls) and, across runs, the envelope of |E| over time.
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass
+from itertools import repeat
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -379,7 +382,7 @@ def _run_compiled(
 ) -> dict[str, FloatArray]:
     """:func:`_run_batch` with the whole loop (measure, control law, plant) compiled
     (:func:`manipulator.plant_kernel.run_periods`), in chunks when progress is reported."""
-    from manipulator.plant_kernel import run_periods
+    from manipulator.plant_kernel import run_periods, shares, threads
 
     steps = reference.steps
     dt = reference.period
@@ -414,37 +417,47 @@ def _run_compiled(
     q_trace[0] = arrays["q"][0]
     torque_trace[0] = arrays["motor_torque"][0]
     table = kernel.table(0.0, steps * dt)
+    bounds = shares(runs)
+    envelopes = np.zeros((len(bounds), steps + 1, n))
+    loop = (
+        *arrays.values(),
+        command,
+        kernel.body,
+        kernel.drive_run,
+        kernel.dist_run,
+        kernel.joint,
+        kernel.scalars,
+        kernel.pullout,
+        table,
+        *law,
+        max_error,
+        sum_squares,
+        peak_torque,
+        torque_squares,
+        pullout,
+        envelopes,
+        q_trace,
+        torque_trace,
+        keep,
+    )
+
+    def share(part: int, first: int, last: int, t: float) -> float:
+        begin, end = bounds[part]
+        return run_periods(begin, end, part, first, last, t, dt, *loop)
+
     chunk = steps if progress is None else max(1, steps // 200)
     t = state.t
-    for first in range(0, steps, chunk):
-        last = min(steps, first + chunk)
-        t = run_periods(  # type: ignore[call-arg]  # (the arrays unpacked)
-            first,
-            last,
-            t,
-            dt,
-            *arrays.values(),
-            command,
-            kernel.body,
-            kernel.drive_run,
-            kernel.dist_run,
-            kernel.joint,
-            kernel.scalars,
-            kernel.pullout,
-            table,
-            *law,
-            max_error,
-            sum_squares,
-            peak_torque,
-            torque_squares,
-            pullout,
-            envelope,
-            q_trace,
-            torque_trace,
-            keep,
-        )
-        if progress is not None:
-            progress(last)
+    workers = min(len(bounds), threads())
+    # The kernel runs without the GIL: each share of the runs in a thread of its own.
+    with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+        for first in range(0, steps, chunk):
+            last = min(steps, first + chunk)
+            apply = map if pool is None else pool.map
+            # Every share ends at the same time.
+            t = list(apply(share, range(len(bounds)), repeat(first), repeat(last), repeat(t)))[0]
+            if progress is not None:
+                progress(last)
+    np.maximum(envelope, envelopes.max(axis=0), out=envelope)
     if trace is not None:
         trace["q"] = q_trace
         trace["error"] = reference.q - q_trace

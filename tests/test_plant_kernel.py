@@ -158,6 +158,24 @@ def test_a_monte_carlo_simulation_gives_the_numpy_result() -> None:
     assert_results_equal(robot, runs=3, seed=5, duration=0.2)
 
 
+@pytest.mark.parametrize("threads", [1, 5])
+def test_a_monte_carlo_does_not_depend_on_how_its_runs_are_shared_over_threads(
+    threads: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from manipulator import plant_kernel
+
+    robot = arm(simulation=full("random", "stepper"), elbow="stepper")
+    alone = simulate(robot, runs=9, seed=2, duration=0.1)
+    monkeypatch.setattr(plant_kernel, "threads", lambda: threads)
+    assert len(plant_kernel.shares(9)) == min(9, plant_kernel.SHARES_PER_THREAD * threads)
+    shared = simulate(robot, runs=9, seed=2, duration=0.1)
+    for field in dataclasses.fields(alone):
+        x, y = getattr(alone, field.name), getattr(shared, field.name)
+        if field.name == "bound":
+            x, y = x.bound, y.bound
+        np.testing.assert_array_equal(x, y, err_msg=field.name)
+
+
 def test_progress_is_reported_through_the_compiled_loop() -> None:
     seen: list[tuple[int, int]] = []
     simulate(
