@@ -42,6 +42,15 @@ def serve(
     quiet: Annotated[
         bool, typer.Option("--quiet", "-q", help="Log only problems, not clients coming and going.")
     ] = False,
+    realtime_priority: Annotated[
+        int,
+        typer.Option(
+            "--realtime-priority",
+            min=0,
+            max=99,
+            help="Relay under SCHED_FIFO at this priority where permitted (0: normal).",
+        ),
+    ] = 50,
     json_output: JsonOption = False,
 ) -> None:
     with handled(json_output):
@@ -49,6 +58,7 @@ def serve(
         import time
 
         from drives.relay import run_relay
+        from drives.timing import realtime
 
         handler = logging.StreamHandler(sys.stderr)
         handler.setFormatter(logging.Formatter("relay: %(message)s"))
@@ -71,7 +81,8 @@ def serve(
 
         started = time.monotonic()
         try:
-            stats = run_relay(host, port, on_ready=ready)
+            with realtime(realtime_priority):
+                stats = run_relay(host, port, on_ready=ready)
         finally:
             relay_log.removeHandler(handler)
         uptime = time.monotonic() - started

@@ -228,9 +228,13 @@ def sim_drives(
                 timer.start()
             import gc
 
+            from drives.timing import realtime
+
             gc.collect()
             gc.disable()
-            drives.serve(stop)
+            # a drive answers a SYNC at once: the serving thread at the loop's priority
+            with realtime(robot.spec.stream.realtime_priority):
+                drives.serve(stop)
             drives.close()
         finally:
             bus.shutdown()

@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from drives.drive import Drive, DriveError, DriveSet, Network
-from drives.timing import tighten_timer_slack
+from drives.timing import realtime, tighten_timer_slack
 from manipulator.control import MotorReferences, ScalarDynamics, commanded_acceleration
 from manipulator.error_bound import critical_damping, tracking_error_bound
 
@@ -95,6 +95,7 @@ class StreamSummary:
     compute_p99: float = math.nan
     cpu_per_cycle: float = math.nan  # the loop's own CPU, s per cycle
     drives_cpu_per_cycle: float = 0.0  # simulated drives answered in the loop's thread
+    scheduling: str = "normal"  # the loop thread's: "SCHED_FIFO 50", or why not
     dropped_records: int = 0
 
     @property
@@ -126,6 +127,7 @@ class StreamSummary:
                 "compute_p99": self.compute_p99,
                 "cpu_per_cycle": self.cpu_per_cycle,
                 "drives_cpu_per_cycle": self.drives_cpu_per_cycle,
+                "scheduling": self.scheduling,
             },
             "dropped_records": self.dropped_records,
         }
@@ -257,6 +259,25 @@ class StreamLoop:
             summary.stop_reason = summary.faults[-1].reason
             self._stop_all(summary)
             return summary
+        with realtime(self.robot.spec.stream.realtime_priority) as scheduling:
+            cycles, cpu, guest = self._cycles(summary, lateness, compute)
+            summary.cycles = cycles
+            self._stop_all(summary)  # still at the loop's priority
+        summary.scheduling = scheduling
+        summary.cpu_per_cycle = (cpu - guest) / max(cycles, 1)
+        summary.drives_cpu_per_cycle = guest / max(cycles, 1)
+        _timing(summary, lateness, compute)
+        summary.clamped = sum(d.counters.clamped for d in self.drives.drives)
+        summary.undecodable_frames = self.network.undecodable
+        return summary
+
+    def _cycles(
+        self, summary: StreamSummary, lateness: np.ndarray, compute: np.ndarray
+    ) -> tuple[int, float, float]:
+        """The cycles of :meth:`run`: returns how many ran, the CPU seconds of this thread
+        over them, and those of the simulated drives answered in it."""
+        n = len(self.drives.drives)
+        samples = len(self.plan_t)
         last_updates = [d.feedback.updates for d in self.drives.drives]
         stale = [0] * n
         max_error = summary.max_error
@@ -390,14 +411,7 @@ class StreamLoop:
         guest = self.guest_cpu() - guest_start
         if collecting:
             gc.enable()
-        summary.cycles = cycles
-        self._stop_all(summary)
-        summary.cpu_per_cycle = (cpu - guest) / max(cycles, 1)
-        summary.drives_cpu_per_cycle = guest / max(cycles, 1)
-        _timing(summary, lateness, compute)
-        summary.clamped = sum(d.counters.clamped for d in drives)
-        summary.undecodable_frames = network.undecodable
-        return summary
+        return cycles, cpu, guest
 
     def _judge(self, theta: list[float], errors: list[float]) -> str | None:
         """Limits the measured state must stay within (the supervisor's per-joint rules)."""

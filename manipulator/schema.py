@@ -333,6 +333,9 @@ class StreamSpec(Strict):
     open_loop_error: Annotated[Angle, Field(gt=0)] = 0.08726646259971647  # 5 deg
     # How long start-up (SDO, NMT, enable) may wait for a drive's answer.
     response_timeout: Annotated[Time, Field(gt=0)] = 0.5
+    # The loop's thread runs under SCHED_FIFO at this priority where the OS permits it
+    # (root, or an rtprio limit); 0: normal scheduling. 50 as ros2_control's default.
+    realtime_priority: Annotated[int, Field(ge=0, le=99)] = 50
 
 
 class RobotSpec(Strict):

@@ -81,6 +81,8 @@ def test_the_embedded_drives_answer_in_the_loops_thread_and_their_cpu_is_counted
     # the heartbeat thread's share: a few answers between cycles, not the cycles' work
     assert drives.cpu - in_loop < 0.25 * in_loop, (drives.cpu, in_loop)
     assert drives.steps >= summary.cycles - 1  # every cycle moved the arm
+    scheduling = summary.as_json()["timing"]["scheduling"]
+    assert scheduling == "SCHED_FIFO 50" or scheduling.startswith("normal (")
 
 
 @pytest.mark.parametrize("name", SIZED)
