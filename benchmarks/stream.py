@@ -5,8 +5,9 @@ Run: python benchmarks/stream.py [--seconds 30]
 Side by side, in one run, two joints (configs/example_3a.yaml, its move stretched to the
 run's length), closed loop (computed torque, eq 6.3):
 
-1. armdrive in-process: the embedded default (simulated drives in a thread of this process,
-   on the in-process virtual bus);
+0. the floor: a bare Python loop that sleeps to each deadline and does nothing else;
+1. armdrive in-process: the embedded default (simulated drives on the in-process virtual
+   bus, answering inline in the loop's thread; their CPU is shown apart);
 2. armdrive across processes: `armdrive bus serve` and `armdrive sim-drives` in their own
    processes, this process streaming through the relay;
 3. the anchor: the same SYNC + RPDO/TPDO cycle driven with the ``canopen`` library (a
@@ -14,9 +15,10 @@ run's length), closed loop (computed torque, eq 6.3):
    drives over SDO, ``sleep`` to each deadline, the same control law), against the same
    simulated drives through the relay.
 
+Every loop runs at the scheduling armdrive's loop takes (SCHED_FIFO 50 where permitted).
 Figures: missed deadlines (%), period error (lateness of each cycle's start) p50/p99/max,
 host CPU per cycle (the loop's thread, and the whole process), and the highest rate held
-in-process without misses.
+in-process without misses in 5 s (and the floor's, by the same rule).
 """
 
 from __future__ import annotations
@@ -50,12 +52,45 @@ def stretched(seconds: float, rate: float = 1000.0) -> Robot:
 
 
 def describe(label: str, figures: dict[str, float]) -> None:
+    drives = figures.get("cpu_drives", 0.0)
     print(
         f"  {label:<30} missed {figures['missed']:6.2f} %   period error p50 "
         f"{figures['p50'] * 1e6:5.0f} us  p99 {figures['p99'] * 1e6:6.0f} us  max "
         f"{figures['max'] * 1e6:6.0f} us   CPU/cycle loop {figures['cpu_loop'] * 1e6:5.0f} us"
-        f"  process {figures['cpu_process'] * 1e6:5.0f} us"
+        + (f" (+{drives * 1e6:.0f} sim drives inline)" if drives else "")
+        + f"  process {figures['cpu_process'] * 1e6:5.0f} us"
     )
+
+
+def bare_loop(seconds: float, rate: float = 1000.0) -> dict[str, float]:
+    """The machine's own floor: a Python thread that sleeps to each absolute deadline and
+    does nothing else, at the loop's scheduling. No loop on this machine starts its cycles
+    more punctually than this one."""
+    from drives.timing import realtime, tighten_timer_slack
+
+    period = 1.0 / rate
+    cycles = int(seconds * rate)
+    late = np.empty(cycles)
+    tighten_timer_slack()
+    with realtime(50):
+        cpu = time.thread_time()
+        start = time.monotonic() + period
+        for k in range(cycles):
+            deadline = start + k * period
+            pause = deadline - time.monotonic()
+            if pause > 0:
+                time.sleep(pause)
+            late[k] = time.monotonic() - deadline
+        cpu = time.thread_time() - cpu
+    return {
+        "missed": 100.0 * float(np.mean(late > period)),
+        "p50": float(np.percentile(late, 50)),
+        "p99": float(np.percentile(late, 99)),
+        "max": float(late.max()),
+        "cpu_loop": cpu / cycles,
+        "cpu_process": cpu / cycles,
+        "completed": 1.0,
+    }
 
 
 def ours(robot: Robot, bus: Any = None) -> dict[str, float]:
@@ -67,12 +102,15 @@ def ours(robot: Robot, bus: Any = None) -> dict[str, float]:
     cycles = max(summary.cycles, 1)
     if summary.faults:
         print(f"    (stopped: {summary.faults[0].reason})")
+    if not summary.scheduling.startswith("SCHED_FIFO"):
+        print(f"    (scheduling: {summary.scheduling})")
     return {
         "missed": 100.0 * summary.missed_deadlines / summary.planned_cycles,
         "p50": summary.lateness_p50,
         "p99": summary.lateness_p99,
         "max": summary.lateness_max,
         "cpu_loop": summary.cpu_per_cycle,
+        "cpu_drives": summary.drives_cpu_per_cycle,
         "cpu_process": cpu / cycles,
         "completed": float(summary.completed),
     }
@@ -185,38 +223,41 @@ def canopen_anchor(robot: Robot, bus: Any) -> dict[str, float]:
     period = 1.0 / trajectory.rate
     q, qd, qdd = trajectory.q.tolist(), trajectory.qd.tolist(), trajectory.qdd.tolist()
     late = []
-    cpu = time.process_time()
-    thread_cpu = time.thread_time()
-    start = time.monotonic() + period
-    for k in range(trajectory.n_samples):
-        deadline = start + k * period
-        pause = deadline - time.monotonic()
-        if pause > 0:
-            time.sleep(pause)
-        late.append(time.monotonic() - deadline)
-        theta, omega = [], []
-        for _, _, tpdo, joint in targets:
-            counts = tpdo[0].raw
-            speed = tpdo[1].raw
-            turn = 2 * math.pi / joint.drive.encoder_counts / joint.gear.ratio
-            theta.append(counts * turn)
-            omega.append(speed * turn)
-        acceleration = commanded_acceleration(qdd[k], qd[k], q[k], omega, theta, kp, kv)
-        torque = dynamics.inverse_dynamics(theta, omega, acceleration)
-        for i, (rpdo, target, _, joint) in enumerate(targets):
-            if joint.drive.reference == "velocity":
-                counts_per_rad = joint.drive.encoder_counts / (2 * math.pi)
-                target.raw = int(references.motor_velocity(i, qd[k][i]) * counts_per_rad)
-            else:
-                motor = references.motor_torque(i, torque[i], omega[i], acceleration[i])
-                rated = getattr(joint.motor, "continuous_torque_rating", math.nan)
-                per_mille = 1000 * motor / rated
-                target.raw = int(max(-32768, min(32767, per_mille)))
-            rpdo.transmit()
-        network.sync.transmit()
-    cycles = trajectory.n_samples
-    cpu = time.process_time() - cpu
-    thread_cpu = time.thread_time() - thread_cpu
+    from drives.timing import realtime
+
+    with realtime(robot.spec.stream.realtime_priority):  # as armdrive's loop runs
+        cpu = time.process_time()
+        thread_cpu = time.thread_time()
+        start = time.monotonic() + period
+        for k in range(trajectory.n_samples):
+            deadline = start + k * period
+            pause = deadline - time.monotonic()
+            if pause > 0:
+                time.sleep(pause)
+            late.append(time.monotonic() - deadline)
+            theta, omega = [], []
+            for _, _, tpdo, joint in targets:
+                counts = tpdo[0].raw
+                speed = tpdo[1].raw
+                turn = 2 * math.pi / joint.drive.encoder_counts / joint.gear.ratio
+                theta.append(counts * turn)
+                omega.append(speed * turn)
+            acceleration = commanded_acceleration(qdd[k], qd[k], q[k], omega, theta, kp, kv)
+            torque = dynamics.inverse_dynamics(theta, omega, acceleration)
+            for i, (rpdo, target, _, joint) in enumerate(targets):
+                if joint.drive.reference == "velocity":
+                    counts_per_rad = joint.drive.encoder_counts / (2 * math.pi)
+                    target.raw = int(references.motor_velocity(i, qd[k][i]) * counts_per_rad)
+                else:
+                    motor = references.motor_torque(i, torque[i], omega[i], acceleration[i])
+                    rated = getattr(joint.motor, "continuous_torque_rating", math.nan)
+                    per_mille = 1000 * motor / rated
+                    target.raw = int(max(-32768, min(32767, per_mille)))
+                rpdo.transmit()
+            network.sync.transmit()
+        cycles = trajectory.n_samples
+        cpu = time.process_time() - cpu
+        thread_cpu = time.thread_time() - thread_cpu
     for node in nodes:
         node.sdo["Controlword"].raw = 0x02
     network.disconnect()
@@ -231,11 +272,16 @@ def canopen_anchor(robot: Robot, bus: Any) -> dict[str, float]:
     }
 
 
-def highest_rate(seconds: float) -> float:
-    """The highest rate (Hz) at which a short in-process run misses no deadline."""
+RATES = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 4000.0)
+
+
+def highest_rate(seconds: float, run: Any = None) -> float:
+    """The highest rate (Hz) at which a short in-process run misses no deadline (``run``:
+    figures for a rate; armdrive's in-process loop by default)."""
+    run = run or (lambda rate: ours(stretched(seconds, rate)))
     held = 0.0
-    for rate in (1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 4000.0):
-        figures = ours(stretched(seconds, rate))
+    for rate in RATES:
+        figures = run(rate)
         if figures["missed"] > 0.0 or not figures["completed"]:
             break
         held = rate
@@ -252,6 +298,7 @@ def main() -> None:
         "(targets: <= 0.1 % missed, p99 <= 150 us in-process / 300 us via the relay, "
         "<= 100 us CPU per cycle, >= 2 kHz held in-process)"
     )
+    describe("bare sleep loop (the floor)", bare_loop(args.seconds))
     describe("armdrive, in-process", ours(robot))
     relay = Relay(CONFIG, args.seconds)
     try:
@@ -263,7 +310,10 @@ def main() -> None:
         bus.shutdown()
     finally:
         relay.close()
-    print(f"  highest rate held in-process without a miss: {highest_rate(5.0):g} Hz")
+    print(
+        f"  highest rate held in-process without a miss in 5 s: {highest_rate(5.0):g} Hz "
+        f"(the bare sleep loop: {highest_rate(5.0, lambda rate: bare_loop(5.0, rate)):g} Hz)"
+    )
 
 
 if __name__ == "__main__":

@@ -260,6 +260,8 @@ def _accelerate(
     q1,
     w0,
     w1,
+    share0,
+    share1,
     torque0,
     torque1,
     fixed0,
@@ -273,12 +275,8 @@ def _accelerate(
     dist_run,
     table,
 ):
-    """Plant._accelerate for run r."""
+    """Plant._accelerate for run r (``share``: :func:`_share` of the speeds)."""
     lossless = scalars[LOSSLESS] != 0.0
-    share0 = share1 = 0.0
-    if not lossless or scalars[FRICTION] != 0.0:
-        share0 = np.tanh(w0 / scalars[SMOOTHING])
-        share1 = np.tanh(w1 / scalars[SMOOTHING])
     m11, m12, m22, external0, external1 = _loads(
         r, t, start, q0, q1, w0, w1, share0, share1, body, joint, scalars, dist_run, table
     )
@@ -300,6 +298,13 @@ def _accelerate(
         joint,
         lossless,
     )
+
+
+@inline
+def _share(speed: float, smoothing: float, needed: bool) -> float:
+    """tanh(qd / smoothing), the share of the Coulomb friction and of the gear's loss at
+    ``speed`` (0 where neither is modelled)."""
+    return np.tanh(speed / smoothing) if needed else 0.0
 
 
 @inline
@@ -489,6 +494,7 @@ def _period(
     w0, w1 = qd[r, 0], qd[r, 1]
     stepper0 = joint[KIND, 0] == STEPPER
     stepper1 = joint[KIND, 1] == STEPPER
+    needs_share = scalars[FRICTION] != 0.0 or not lossless
     # --- _begin: the references held, the steppers' jump or stall
     reference0 = reference1 = 0.0
     current0, current1 = current[r, 0], current[r, 1]
@@ -507,7 +513,10 @@ def _period(
     fixed0 = fixed1 = False
     rate0 = rate1 = required0 = required1 = use0 = use1 = 0.0
     step_position0, step_position1 = step_position[r, 0], step_position[r, 1]
-    if scalars[HAS_STEPPER] != 0.0:
+    # The loads and shares at the state _begin leaves, which RK4's first stage starts from.
+    begun = scalars[HAS_STEPPER] != 0.0
+    m11 = m12 = m22 = after0 = after1 = after_share0 = after_share1 = 0.0
+    if begun:
         in_step0 = stepper0 and not stalled0
         in_step1 = stepper1 and not stalled1
         if stepper0:
@@ -529,10 +538,8 @@ def _period(
                 else _algebraic_current(r, 1, reference1, joint[RATIO, 1] * w1, joint, drive_run)
             )
             torque1 = joint[RATIO, 1] * (drive_run[r, 0, 1] * start)
-        share0 = share1 = 0.0
-        if scalars[FRICTION] != 0.0 or not lossless:
-            share0 = np.tanh(w0 / smoothing)
-            share1 = np.tanh(w1 / smoothing)
+        share0 = _share(w0, smoothing, needs_share)
+        share1 = _share(w1, smoothing, needs_share)
         m11, m12, m22, external0, external1 = _loads(
             r, t, t, q0, q1, w0, w1, share0, share1, body, joint, scalars, dist_run, table
         )
@@ -574,10 +581,8 @@ def _period(
             new1 = w1 + change1
             impulse0 = m11 * change0 + m12 * change1
             impulse1 = m12 * change0 + m22 * change1
-            after_share0 = after_share1 = 0.0
-            if scalars[FRICTION] != 0.0 or not lossless:
-                after_share0 = np.tanh(new0 / smoothing)
-                after_share1 = np.tanh(new1 / smoothing)
+            after_share0 = _share(new0, smoothing, needs_share)
+            after_share1 = _share(new1, smoothing, needs_share)
             _, _, _, after0, after1 = _loads(
                 r,
                 t,
@@ -687,27 +692,58 @@ def _period(
                 mid = 3.0 * (mean1 - moment1) - 0.5 * last1
                 start1 = ratio1 * (kt1 * (6.0 * moment1 - 2.0 * mid))
                 middle1 = ratio1 * (kt1 * mid)
-        k1a0, k1a1 = _accelerate(
-            r,
-            start,
-            start,
-            q0,
-            q1,
-            w0,
-            w1,
-            start0,
-            start1,
-            fixed0,
-            fixed1,
-            guess0,
-            guess1,
-            has_guess,
-            body,
-            joint,
-            scalars,
-            dist_run,
-            table,
-        )
+        # A joint held to its step rate keeps its speed, and so its share, through the
+        # stages and substeps (its accelerations are exactly 0).
+        if sub == 0 and begun:
+            share0, share1 = after_share0, after_share1
+        else:
+            if sub == 0 or not fixed0:
+                share0 = _share(w0, smoothing, needs_share)
+            if sub == 0 or not fixed1:
+                share1 = _share(w1, smoothing, needs_share)
+        if sub == 0 and begun:
+            k1a0, k1a1 = _motion(
+                m11,
+                m12,
+                m22,
+                after0,
+                after1,
+                share0,
+                share1,
+                start0,
+                start1,
+                fixed0,
+                fixed1,
+                guess0,
+                guess1,
+                has_guess,
+                joint,
+                lossless,
+            )
+        else:
+            k1a0, k1a1 = _accelerate(
+                r,
+                start,
+                start,
+                q0,
+                q1,
+                w0,
+                w1,
+                share0,
+                share1,
+                start0,
+                start1,
+                fixed0,
+                fixed1,
+                guess0,
+                guess1,
+                has_guess,
+                body,
+                joint,
+                scalars,
+                dist_run,
+                table,
+            )
         k2v0 = w0 + half * k1a0
         k2v1 = w1 + half * k1a1
         k2a0, k2a1 = _accelerate(
@@ -718,6 +754,8 @@ def _period(
             q1 + half * w1,
             k2v0,
             k2v1,
+            share0 if fixed0 else _share(k2v0, smoothing, needs_share),
+            share1 if fixed1 else _share(k2v1, smoothing, needs_share),
             middle0,
             middle1,
             fixed0,
@@ -741,6 +779,8 @@ def _period(
             q1 + half * k2v1,
             k3v0,
             k3v1,
+            share0 if fixed0 else _share(k3v0, smoothing, needs_share),
+            share1 if fixed1 else _share(k3v1, smoothing, needs_share),
             middle0,
             middle1,
             fixed0,
@@ -764,6 +804,8 @@ def _period(
             q1 + h * k3v1,
             k4v0,
             k4v1,
+            share0 if fixed0 else _share(k4v0, smoothing, needs_share),
+            share1 if fixed1 else _share(k4v1, smoothing, needs_share),
             end0,
             end1,
             fixed0,
