@@ -15,7 +15,8 @@ Printed, side by side:
 2. The real streaming loop on the embedded default (simulated drives on an in-process
    bus), ``configs/example_3a.yaml`` (CiA 402 at 1 kHz) and ``configs/odrive_arm.yaml``
    (ODrive at 500 Hz): recording off, on with the writer process, on with the writer
-   thread: missed deadlines, lateness p99, loop CPU per cycle, faults, and whether every
+   thread: missed deadlines, lateness p99, loop CPU per cycle (the simulated
+   drives answering inline in its thread shown apart), faults, and whether every
    cycle the loop ran is in the file.
 3. Replay of a 10-minute, 1 kHz, two-joint recording (600,000 cycles, 3,000,000 frames):
    ``load_recording`` + ``replay_summary`` in cycles per second (target >= 100,000), against
@@ -31,6 +32,7 @@ import json
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -180,7 +182,16 @@ def real_loop(mode: str, config: str, directory: Path) -> dict[str, Any]:
         if sink is not None:
             network.add_tap(sink.add_frame)
         drives = build_drives(robot, network)
-        loop = StreamLoop(robot, trajectory, network, drives, "closed", recorder)
+        simulated = embedded.drives
+        loop = StreamLoop(
+            robot,
+            trajectory,
+            network,
+            drives,
+            "closed",
+            recorder,
+            guest_cpu=lambda: simulated.cpu_in(threading.get_ident()),
+        )
         summary = loop.run()
         if sink is not None:
             sink.write_summary(summary)
@@ -194,6 +205,7 @@ def real_loop(mode: str, config: str, directory: Path) -> dict[str, Any]:
         "missed": summary.missed_deadlines,
         "lateness_p99_us": summary.lateness_p99 * 1e6,
         "cpu_us": summary.cpu_per_cycle * 1e6,
+        "drives_cpu_us": summary.drives_cpu_per_cycle * 1e6,
         "faults": len(summary.faults),
         "recorded": load_recording(path).cycles.count if sink is not None else None,
     }
@@ -331,7 +343,9 @@ def main() -> None:
                     f"{[r['missed'] for r in done]} (median "
                     f"{statistics.median(r['missed'] for r in done):g}), lateness p99 "
                     f"{statistics.median(r['lateness_p99_us'] for r in done):.0f} us, loop CPU "
-                    f"{statistics.median(r['cpu_us'] for r in done):.0f} us/cycle, faults "
+                    f"{statistics.median(r['cpu_us'] for r in done):.0f} us/cycle (+"
+                    f"{statistics.median(r['drives_cpu_us'] for r in done):.0f} sim drives "
+                    f"inline), faults "
                     f"{sum(r['faults'] for r in done)}"
                     + (
                         ", every cycle recorded"
