@@ -26,8 +26,8 @@ import logging
 import math
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar
 
@@ -82,6 +82,9 @@ class Network:
         self._logged_undecodable = False
         self._batch: list[str] | None = None  # a batch's < send > elements, to write
         self._write_raw = _socketcand_writer(bus)
+        import can
+
+        self._errors = (can.CanError, OSError)  # what a bus raises that is a bus error
 
     def subscribe(self, can_id: int, callback: Subscriber) -> None:
         self._subscribers.setdefault(can_id, []).append(callback)
@@ -104,39 +107,37 @@ class Network:
         if self._batch is not None:
             self._batch.append(_socketcand_send(message))
             return
-        with self._bus_errors("send"):
+        try:
             self.bus.send(message)
+        except self._errors as exc:
+            raise self._bus_error("send", exc) from None
         self.sent += 1
 
-    @contextmanager
-    def batch(self) -> Iterator[None]:
+    def batch(self) -> AbstractContextManager[None]:
         """On a ``socketcand`` bus, the frames sent in the block leave together at its end,
         in order, in one write (one TCP segment) where python-can's client writes each on
         its own, a system call and a wake-up of the server per frame. Any other bus sends
-        each frame as it comes."""
+        each frame as it comes. (A class, not a generator: this is once a cycle.)"""
         if self._write_raw is None or self._batch is not None:  # nested: the outer one sends
-            yield
-            return
-        self._batch = []
-        try:
-            yield
-        finally:
-            held, self._batch = self._batch, None
-            if held:
-                with self._bus_errors("send"):
-                    self._write_raw("".join(held))
-                self.sent += len(held)
+            return _UNBATCHED
+        return _Batch(self)
 
-    @contextmanager
-    def _bus_errors(self, what: str) -> Iterator[None]:
-        import can
+    def _end_batch(self) -> None:
+        held, self._batch = self._batch, None
+        if held:
+            assert self._write_raw is not None
+            try:
+                self._write_raw("".join(held))
+            except self._errors as exc:
+                raise self._bus_error("send", exc) from None
+            self.sent += len(held)
 
-        try:
-            yield
-        except (can.CanError, OSError) as exc:  # socketcand's client raises BrokenPipe
-            self.bus_errors += 1
-            self.last_error = f"bus error on {what}: {exc}"
-            raise DriveError(self.last_error) from None
+    def _bus_error(self, what: str, exc: BaseException) -> DriveError:
+        """Count a bus error (python-can's, or the OS's: socketcand's client raises
+        BrokenPipe) and the DriveError to raise for it."""
+        self.bus_errors += 1
+        self.last_error = f"bus error on {what}: {exc}"
+        return DriveError(self.last_error)
 
     def dispatch(self, message: can.Message) -> None:
         """Hand a received frame to its subscribers; undecodable frames are only counted."""
@@ -166,17 +167,14 @@ class Network:
         Returns the number of frames dispatched. The first frame is waited for up to
         ``timeout``; after it, only frames already waiting are taken.
         """
-        import can
-
         count = 0
         wait = timeout
+        recv = self.bus.recv
         while True:
             try:
-                message = self.bus.recv(timeout=wait)
-            except (can.CanError, OSError) as exc:
-                self.bus_errors += 1
-                self.last_error = f"bus error on receive: {exc}"
-                raise DriveError(self.last_error) from None
+                message = recv(timeout=wait)
+            except self._errors as exc:
+                raise self._bus_error("receive", exc) from None
             if message is None:
                 return count
             self.dispatch(message)
@@ -191,6 +189,25 @@ class Network:
             if remaining <= 0:
                 raise DriveTimeoutError(f"no answer within {timeout:g} s: {what}")
             self.poll(min(remaining, 0.01))
+
+
+_UNBATCHED: AbstractContextManager[None] = nullcontext()
+
+
+class _Batch:
+    """:meth:`Network.batch`'s block on a ``socketcand`` bus."""
+
+    __slots__ = ("network",)
+
+    def __init__(self, network: Network) -> None:
+        self.network = network
+        network._batch = []
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.network._end_batch()
 
 
 def _socketcand_writer(bus: can.BusABC) -> Callable[[str], None] | None:

@@ -4,7 +4,9 @@ python-can's :class:`~can.interfaces.virtual.VirtualBus` delivers a ``deepcopy``
 frame to every other bus on the channel; a deepcopy of a :class:`can.Message` costs about
 20 us here, several times the rest of a frame's path, and a 1 kHz loop sends three to five
 frames a cycle. :class:`InProcessBus` is that same bus (same channels, same queues, so it
-talks to plain ``virtual`` buses in the same process) with the copy built field by field.
+talks to plain ``virtual`` buses in the same process) with the copy built field by field,
+and an unbounded receive queue that is a :class:`queue.SimpleQueue` (written in C: a put and
+a get cost a tenth of :class:`queue.Queue`'s lock and condition calls in Python).
 
 A bus can also be served inline (:meth:`InProcessBus.serve_inline`): the frames waiting for
 it are answered in the thread of whoever next receives on the channel, before that receiver
@@ -19,9 +21,10 @@ import queue
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 import can
-from can.interfaces.virtual import VirtualBus
+from can.interfaces.virtual import VirtualBus, channels_lock
 
 # Buses served inline: the receive queue of a bus -> what answers the frames it holds.
 _served: dict[int, Callable[[], None]] = {}
@@ -30,6 +33,14 @@ _answering = threading.local()
 
 class InProcessBus(VirtualBus):
     """A python-can ``virtual`` bus whose ``send`` copies frames without ``deepcopy``."""
+
+    def __init__(self, channel: Any = None, **kwargs: Any) -> None:
+        super().__init__(channel=channel, **kwargs)
+        if not kwargs.get("rx_queue_size"):  # unbounded: the same queue, in C
+            fast: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+            with channels_lock:
+                self.channel[self.channel.index(self.queue)] = fast  # type: ignore[call-overload]
+                self.queue = fast  # type: ignore[assignment]
 
     def serve_inline(self, answer: Callable[[], None] | None) -> None:
         """Have the frames waiting for this bus answered by ``answer()`` in the thread of

@@ -212,14 +212,19 @@ class SimulatedDrives:
         if not self.sync_clocked:
             self._lockstep()
 
-    def start_thread(self, inline: bool = False, tick: float = 0.002) -> Callable[[], None]:
+    def start_thread(self, inline: bool = False, tick: float | None = None) -> Callable[[], None]:
         """Serve in a daemon thread; returns the function that stops it (and joins).
 
         ``inline``: the bus is an :class:`~drives.inprocess.InProcessBus` and every frame sent
         to it is answered at once in the sender's thread (:meth:`answer`); the thread only
-        keeps the heartbeats and takes frames from other buses, every ``tick`` s. The
-        drives then never wait for a thread to be scheduled, or for the interpreter lock,
-        to answer a SYNC."""
+        keeps the heartbeats and takes frames from other buses, every ``tick`` s (default
+        20 ms: while a loop streams, its every cycle's frames already run the heartbeats
+        and the faults due, and a thread waking at 500 Hz cost the loop a tenth of its CPU
+        in contention for the interpreter lock). The drives then never wait for a thread
+        to be scheduled, or for the interpreter lock, to answer a SYNC. Not inline, the
+        thread serves the bus (:meth:`serve`; ``tick`` is unused)."""
+        if tick is None:
+            tick = 0.02
         stop = threading.Event()
         if inline:
             self.network.bus.serve_inline(self.answer)  # type: ignore[attr-defined]
