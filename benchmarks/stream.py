@@ -144,7 +144,7 @@ class Relay:
         ]
         self.drives = subprocess.Popen(
             armdrive(
-                "sim-drives", str(robot_config), *self.options, "--duration", str(seconds + 30)
+                "sim-drives", str(robot_config), *self.options, "--duration", str(3 * seconds + 60)
             ),
             cwd=ROOT,
             stderr=subprocess.PIPE,
