@@ -52,8 +52,16 @@ Function = TypeVar("Function", bound=Callable[..., Any])
 # Compiled on first call, cached on disk; divisions by zero give inf/NaN as numpy's do.
 # Without numba's runtime (``_nrt=False``): the kernels allocate nothing (the caller owns
 # every array), and with the runtime each array passed to a helper costs a pair of atomic
-# reference counts per call, which was half of a period's time.
-_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "_nrt": False}
+# reference counts per call, which was half of a period's time. The fast-math flags are
+# those that keep inf and NaN (the stall and limit checks test for them): fused multiply-add,
+# reciprocals for divisions and reassociation, a tenth of a Monte Carlo's time; the results
+# move in the last bits only (the numpy plant is still matched to 1e-12 rad).
+_OPTIONS: dict[str, Any] = {
+    "cache": True,
+    "error_model": "numpy",
+    "_nrt": False,
+    "fastmath": {"contract", "arcp", "reassoc", "nsz"},
+}
 jit = cast(Callable[[Function], Function], numba.njit(**_OPTIONS))
 # The small helpers are inlined into their callers by numba itself.
 inline = cast(Callable[[Function], Function], numba.njit(inline="always", **_OPTIONS))
