@@ -293,11 +293,18 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=30.0)
     args = parser.parse_args()
     robot = stretched(args.seconds)
+    # The simulated drives' plant kernel compiled (or loaded from numba's cache) before any
+    # timing: a first run after an install otherwise counts the compilation as its CPU.
+    from manipulator.plant import Plant
+
+    plant = Plant.configured(robot)
+    plant.step(plant.initial_state(np.zeros(robot.n_joints)), np.zeros(robot.n_joints), 1e-3)
     print(
         f"1 kHz closed loop, two joints, {args.seconds:g} s "
         "(targets: <= 0.1 % missed, p99 <= 150 us in-process / 300 us via the relay, "
         "<= 100 us CPU per cycle, >= 2 kHz held in-process)"
     )
+    sys.stdout.reconfigure(line_buffering=True)  # type: ignore[union-attr]
     describe("bare sleep loop (the floor)", bare_loop(args.seconds))
     describe("armdrive, in-process", ours(robot))
     relay = Relay(CONFIG, args.seconds)

@@ -19,6 +19,7 @@ it to the loop.
 
 from __future__ import annotations
 
+import collections
 import math
 import threading
 import time
@@ -72,6 +73,8 @@ class SimulatedDrives:
         self.plant.step(self.state, np.zeros(len(robot.joints)), self.period)
         self.steps = 0
         self._expected: float | None = None  # when the next boundary is due
+        # (clock, periods) of the latest boundaries that moved the arm more than one period
+        self.catch_ups: collections.deque[tuple[float, int]] = collections.deque(maxlen=1000)
         self._held = np.zeros(len(self.joints))
         self._seen = [0] * len(self.joints)
         self._ratios = [float(joint.spec.gear.ratio) for joint in self.joints]
@@ -120,6 +123,8 @@ class SimulatedDrives:
             self._expected = now + period  # drives have references the arm is held
             return
         periods = min(max(0, round((now - self._expected) / period) + 1), MAX_PERIODS)
+        if periods > 1:
+            self.catch_ups.append((now, periods))
         for _ in range(periods):
             self.state = self.plant.step(self.state, self._held, period)
         self._expected += periods * period
@@ -212,19 +217,17 @@ class SimulatedDrives:
         if not self.sync_clocked:
             self._lockstep()
 
-    def start_thread(self, inline: bool = False, tick: float | None = None) -> Callable[[], None]:
+    def start_thread(self, inline: bool = False, tick: float = 0.02) -> Callable[[], None]:
         """Serve in a daemon thread; returns the function that stops it (and joins).
 
         ``inline``: the bus is an :class:`~drives.inprocess.InProcessBus` and every frame sent
         to it is answered at once in the sender's thread (:meth:`answer`); the thread only
-        keeps the heartbeats and takes frames from other buses, every ``tick`` s (default
-        20 ms: while a loop streams, its every cycle's frames already run the heartbeats
+        keeps the heartbeats and takes frames from other buses, every ``tick`` s (20 ms:
+        while a loop streams, its every cycle's frames already run the heartbeats
         and the faults due, and a thread waking at 500 Hz cost the loop a tenth of its CPU
         in contention for the interpreter lock). The drives then never wait for a thread
         to be scheduled, or for the interpreter lock, to answer a SYNC. Not inline, the
         thread serves the bus (:meth:`serve`; ``tick`` is unused)."""
-        if tick is None:
-            tick = 0.02
         stop = threading.Event()
         if inline:
             self.network.bus.serve_inline(self.answer)  # type: ignore[attr-defined]

@@ -211,27 +211,34 @@ class StreamLoop:
     # --- start-up -------------------------------------------------------------------------
 
     def start_drives(self) -> None:
-        """Start every protocol's network, then every drive, then wait for first feedback."""
+        """Start every protocol's network, then every drive, then wait for fresh feedback."""
         rate = self.trajectory.rate
         for cls, group in self.drives.by_protocol.items():
             cls.start_network(self.network, group, rate)
         for drive in self.drives.drives:
             drive.start()
-        timeout = self.robot.spec.stream.response_timeout
-        waiting = [d for d in self.drives.drives if d.feedback.updates == 0]
-        if waiting:
-            self._prime_feedback(timeout)
+        self._prime_feedback(self.robot.spec.stream.response_timeout)
 
     def _prime_feedback(self, timeout: float) -> None:
         """Send holding references (gravity torque at the start pose; zero speed) with the
-        protocols' cycle frames until every drive has reported where it is."""
+        protocols' cycle frames until every drive has reported where it is since they were
+        enabled. The start-up's SDO and heartbeat waits leave the drives unclocked for tens
+        of milliseconds, and the first cycle a (simulated) drive sees after such a gap is
+        the one that catches its physics up: here, not in the loop's first cycle."""
         deadline = self.clock() + timeout
         hold = self.plan_tau[0]
-        while any(d.feedback.updates == 0 for d in self.drives.drives):
+        zero = [0.0] * len(hold)
+        drives = self.drives.drives
+        before = [d.feedback.updates for d in drives]
+        while any(d.feedback.updates == seen for d, seen in zip(drives, before, strict=True)):
             if self.clock() > deadline:
-                silent = ", ".join(d.name for d in self.drives.drives if d.feedback.updates == 0)
+                silent = ", ".join(
+                    d.name
+                    for d, seen in zip(drives, before, strict=True)
+                    if d.feedback.updates == seen
+                )
                 raise DriveError(f"no feedback within {timeout:g} s from: {silent}")
-            self._send(hold, [0.0] * len(hold), [0.0] * len(hold), [0.0] * len(hold))
+            self._send(hold, zero, zero, zero)
             self.network.poll(self.period)
 
     # --- the loop -------------------------------------------------------------------------
@@ -252,6 +259,9 @@ class StreamLoop:
         )
         lateness = np.full(samples, np.nan)
         compute = np.full(samples, np.nan)
+        # A full collection takes tens of milliseconds: before the drives start, not between
+        # the priming exchange and the first cycle.
+        gc.collect()
         try:
             self.start_drives()
         except DriveError as exc:
@@ -288,8 +298,8 @@ class StreamLoop:
         tighten_timer_slack()
         # No cyclic garbage collection during the run: a collection pauses every thread for
         # milliseconds, and the loop's per-cycle objects are freed by reference counting.
+        # (The heap was collected before the drives started: :meth:`run`.)
         collecting = gc.isenabled()
-        gc.collect()
         gc.disable()
         cpu_start = time.thread_time()
         guest_start = self.guest_cpu()

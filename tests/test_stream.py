@@ -3,6 +3,7 @@ modes, and every fault ending in a safe stop, checked on the frames actually sen
 
 from __future__ import annotations
 
+import csv
 import math
 import struct
 import threading
@@ -83,6 +84,26 @@ def test_the_embedded_drives_answer_in_the_loops_thread_and_their_cpu_is_counted
     assert drives.steps >= summary.cycles - 1  # every cycle moved the arm
     scheduling = summary.as_json()["timing"]["scheduling"]
     assert scheduling == "SCHED_FIFO 50" or scheduling.startswith("normal (")
+
+
+@pytest.mark.parametrize("name", SIZED)
+def test_the_drives_physics_is_caught_up_before_the_first_cycle(name: str, tmp_path: Path) -> None:
+    """Start-up (SDO, heartbeat waits, a garbage collection) leaves the drives unclocked for
+    tens of milliseconds, and the boundary after such a gap moves the simulated arm through
+    all of it, a plant step per period, in the thread that answers. That is the priming
+    exchange before the loop, never one of the loop's cycles."""
+    bot = robot(name, patient=True)
+    built: list[EmbeddedBus] = []
+    record = tmp_path / "run.csv"
+    summary = run_stream(bot, record=record, on_ready=lambda embedded: built.append(embedded))
+    assert summary.faults == [], summary.faults
+    with record.open() as rows:
+        first_cycle = float(next(csv.DictReader(rows))["start"])
+    catch_ups = built[0].drives.catch_ups
+    assert catch_ups, "start-up left no gap: the check below would be blind"
+    in_loop = [periods for when, periods in catch_ups if when >= first_cycle]
+    # a late cycle on a shared machine moves the arm a few periods; start-up's gap was 70+
+    assert max(in_loop, default=0) < 20, in_loop
 
 
 @pytest.mark.parametrize("name", SIZED)
