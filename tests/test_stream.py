@@ -93,12 +93,13 @@ def test_the_drives_physics_is_caught_up_before_the_first_cycle(name: str, tmp_p
     all of it, a plant step per period, in the thread that answers. That is the priming
     exchange before the loop, never one of the loop's cycles."""
     bot = robot(name, patient=True)
-    built: list[EmbeddedBus] = []
+    built: list[EmbeddedBus | None] = []
     record = tmp_path / "run.csv"
-    summary = run_stream(bot, record=record, on_ready=lambda embedded: built.append(embedded))
+    summary = run_stream(bot, record=record, on_ready=built.append)
     assert summary.faults == [], summary.faults
     with record.open() as rows:
         first_cycle = float(next(csv.DictReader(rows))["start"])
+    assert built[0] is not None
     catch_ups = built[0].drives.catch_ups
     assert catch_ups, "start-up left no gap: the check below would be blind"
     in_loop = [periods for when, periods in catch_ups if when >= first_cycle]
