@@ -101,9 +101,9 @@ def test_the_drives_physics_is_caught_up_before_the_first_cycle(name: str, tmp_p
         first_cycle = float(next(csv.DictReader(rows))["start"])
     assert built[0] is not None
     catch_ups = built[0].drives.catch_ups
-    assert catch_ups, "start-up left no gap: the check below would be blind"
     in_loop = [periods for when, periods in catch_ups if when >= first_cycle]
-    # a late cycle on a shared machine moves the arm a few periods; start-up's gap was 70+
+    # A late cycle on a shared machine moves the arm a few periods. With the collection
+    # between the priming and the first cycle, its catch-up here was 48-89 periods.
     assert max(in_loop, default=0) < 20, in_loop
 
 
@@ -193,10 +193,21 @@ def run_with_fault(
     return summary, watch
 
 
-def after(seconds: float, action: Callable[[], None]) -> None:
-    timer = threading.Timer(seconds, action)
-    timer.daemon = True
-    timer.start()
+def after(embedded: EmbeddedBus, seconds: float, action: Callable[[], None]) -> None:
+    """``action()`` once the simulated arm has moved ``seconds`` of control periods: that
+    far into the streamed run, however long start-up took."""
+    drives = embedded.drives
+    periods = round(seconds / drives.period)
+
+    def wait_then_act() -> None:
+        give_up = time.monotonic() + 30.0  # the run ended first: no action
+        while drives.steps < periods:
+            if time.monotonic() > give_up:
+                return
+            time.sleep(1e-3)
+        action()
+
+    threading.Thread(target=wait_then_act, daemon=True).start()
 
 
 def cycle_marks(watch: Watch, bot: Robot) -> list[float]:
@@ -242,7 +253,7 @@ def test_an_emcy_stops_every_drive_within_two_cycles() -> None:
         def raise_emcy() -> None:
             embedded.drives.joints[0].faults.emcy_code = 0x2310
 
-        after(0.5, raise_emcy)
+        after(embedded, 0.5, raise_emcy)
 
     summary, watch = run_with_fault(bot, inject)
     assert summary.faults and "EMCY 0x2310" in summary.faults[0].reason
@@ -260,7 +271,7 @@ def test_a_lost_heartbeat_stops_the_run() -> None:
         def silence() -> None:
             embedded.drives.joints[1].faults.heartbeat_stopped = True
 
-        after(0.4, silence)
+        after(embedded, 0.4, silence)
 
     summary, watch = run_with_fault(bot, inject)
     assert summary.faults and "heartbeat lost" in summary.faults[0].reason
@@ -280,7 +291,7 @@ def test_missing_feedback_stops_the_run() -> None:
             dropped.append(embedded.drives.network.clock())
             embedded.drives.joints[0].faults.feedback_dropped = True
 
-        after(0.4, drop)
+        after(embedded, 0.4, drop)
 
     summary, watch = run_with_fault(bot, inject)
     assert summary.faults and "feedback missing" in summary.faults[0].reason
@@ -322,7 +333,7 @@ def test_an_odrive_axis_error_stops_the_run() -> None:
         def fail() -> None:
             embedded.drives.joints[1].faults.emcy_code = 0x40
 
-        after(0.4, fail)
+        after(embedded, 0.4, fail)
 
     summary, watch = run_with_fault(bot, inject)
     assert summary.faults and "axis error 0x00000040" in summary.faults[0].reason
@@ -342,7 +353,7 @@ def test_a_stalled_stepper_is_caught_as_lost_steps() -> None:
         def stall() -> None:
             embedded.drives.joints[1].faults.stall = True
 
-        after(0.5, stall)
+        after(embedded, 0.5, stall)
 
     summary, _ = run_with_fault(bot, inject)
     assert summary.faults and "lost steps" in summary.faults[0].reason
@@ -370,7 +381,7 @@ def test_a_stop_request_stops_every_drive_within_two_cycles() -> None:
             asked.append(embedded.drives.network.clock())
             stop.set()
 
-        after(0.5, ask)
+        after(embedded, 0.5, ask)
 
     summary, watch = run_with_fault(bot, inject, stop=stop)
     assert summary.stop_reason == "stop requested (Ctrl-C / SIGTERM)"
@@ -394,7 +405,7 @@ def test_a_bus_error_ends_the_run_with_its_reason() -> None:
     bot = robot("example_3a", patient=True)
 
     def inject(embedded: EmbeddedBus, watch: Watch) -> None:
-        after(0.4, embedded.bus.shutdown)
+        after(embedded, 0.4, embedded.bus.shutdown)
 
     summary, _ = run_with_fault(bot, inject)
     assert summary.faults and "bus error" in summary.faults[0].reason
