@@ -7,7 +7,9 @@ run's length), closed loop (computed torque, eq 6.3):
 
 0. the floor: a bare Python loop that sleeps to each deadline and does nothing else;
 1. armdrive in-process: the embedded default (simulated drives on the in-process virtual
-   bus, answering inline in the loop's thread; their CPU is shown apart);
+   bus, answering inline in the loop's thread; their CPU is shown apart), without and with
+   the recording `armdrive stream` makes by default (MCAP, its writer process; the
+   recording issue's cost in the loop);
 2. armdrive across processes: `armdrive bus serve` and `armdrive sim-drives` in their own
    processes, this process streaming through the relay;
 3. the anchor: the same SYNC + RPDO/TPDO cycle driven with the ``canopen`` library (a
@@ -28,6 +30,7 @@ import math
 import re
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -93,12 +96,17 @@ def bare_loop(seconds: float, rate: float = 1000.0) -> dict[str, float]:
     }
 
 
-def ours(robot: Robot, bus: Any = None) -> dict[str, float]:
+def ours(robot: Robot, bus: Any = None, record: Path | None = None) -> dict[str, float]:
     from drives.session import run_stream
 
     cpu = time.process_time()
-    summary = run_stream(robot, bus)
+    summary = run_stream(robot, bus, record=record)
     cpu = time.process_time() - cpu
+    if record is not None:
+        from drives.replay import load_recording
+
+        recorded = load_recording(record).cycles.count
+        print(f"    ({recorded} of {summary.cycles} cycles in {record.name})")
     cycles = max(summary.cycles, 1)
     if summary.faults:
         print(f"    (stopped: {summary.faults[0].reason})")
@@ -307,6 +315,9 @@ def main() -> None:
     sys.stdout.reconfigure(line_buffering=True)  # type: ignore[union-attr]
     describe("bare sleep loop (the floor)", bare_loop(args.seconds))
     describe("armdrive, in-process", ours(robot))
+    with tempfile.TemporaryDirectory() as directory:
+        run = Path(directory) / "run.mcap"
+        describe("armdrive, in-process, recording", ours(robot, record=run))
     relay = Relay(CONFIG, args.seconds)
     try:
         bus = relay.bus()
