@@ -116,6 +116,19 @@ def unsupported(plant: Plant) -> str | None:
 
 
 @inline
+def _tanh(x: float) -> float:
+    """tanh through exp: libm's tanh (by expm1) was a sixth of a Monte Carlo's time, exp is
+    a few times cheaper. Within 3.4e-16 of np.tanh everywhere (absolute: near 0 it loses
+    the relative precision, which the friction and gear shares it computes never use);
+    exactly +-1 beyond |x| = 20, where tanh rounds to 1 as well."""
+    if x > 20.0:
+        return 1.0
+    if x < -20.0:
+        return -1.0
+    return 1.0 - 2.0 / (np.exp(2.0 * x) + 1.0)
+
+
+@inline
 def _loss_factor(torque: float, share: float, efficiency: float) -> float:
     """:func:`manipulator.actuators.loss_factor`."""
     motoring = 1.0 - efficiency
@@ -128,7 +141,7 @@ def _loss_factor(torque: float, share: float, efficiency: float) -> float:
 @inline
 def _gear_input(output: float, speed: float, efficiency: float, smoothing: float) -> float:
     """:func:`manipulator.actuators.gear_input_torque`."""
-    return output / _loss_factor(output, np.tanh(speed / smoothing), efficiency)
+    return output / _loss_factor(output, _tanh(speed / smoothing), efficiency)
 
 
 @inline
@@ -312,7 +325,7 @@ def _accelerate(
 def _share(speed: float, smoothing: float, needed: bool) -> float:
     """tanh(qd / smoothing), the share of the Coulomb friction and of the gear's loss at
     ``speed`` (0 where neither is modelled)."""
-    return np.tanh(speed / smoothing) if needed else 0.0
+    return _tanh(speed / smoothing) if needed else 0.0
 
 
 @inline

@@ -220,3 +220,15 @@ def test_the_claims_arm_text_is_what_the_kernel_tests_use() -> None:
     simulation = robot.spec.simulation
     assert simulation.current_loop > 0 and simulation.quantise_encoders
     assert simulation.substeps == 2 and simulation.friction.coulomb is not None
+
+
+def test_the_kernels_tanh_is_numpys_to_the_last_bits() -> None:
+    """The friction and gear-loss shares use tanh through exp (cheaper than libm's tanh)."""
+    from manipulator.plant_kernel import _tanh
+
+    x = np.concatenate([np.linspace(-30.0, 30.0, 20001), np.logspace(-12, 1.4, 2000)])
+    x = np.concatenate([x, -x])
+    ours = np.array([_tanh(value) for value in x])
+    assert np.max(np.abs(ours - np.tanh(x))) < 4e-16
+    assert np.all(ours[np.abs(x) > 20.0] == np.sign(x[np.abs(x) > 20.0]))
+    assert np.all(np.abs(ours) <= 1.0)
