@@ -203,10 +203,14 @@ def _disturbance(r, j, t, start, joint, scalars, dist_run, table):
 def _loads(r, t, start, q0, q1, w0, w1, share0, share1, body, joint, scalars, dist_run, table):
     """M_L (m11, m12, m22) and V + G + friction - tau_dist of run r (Plant._loads)."""
     h = body[r, H]
-    hc = h * np.cos(q1)
-    hs = h * np.sin(q1)
-    gravity_2 = body[r, G2] * np.cos(q0 + q1)
-    external0 = body[r, G1] * np.cos(q0) + gravity_2 - hs * (2.0 * w0 + w1) * w1
+    # cos and sin of one angle compile to one sincos; cos(q0 + q1) from them is a third call
+    # fewer (within an ulp or two of np.cos)
+    cos_1, sin_1 = np.cos(q0), np.sin(q0)
+    cos_2, sin_2 = np.cos(q1), np.sin(q1)
+    hc = h * cos_2
+    hs = h * sin_2
+    gravity_2 = body[r, G2] * (cos_1 * cos_2 - sin_1 * sin_2)
+    external0 = body[r, G1] * cos_1 + gravity_2 - hs * (2.0 * w0 + w1) * w1
     external1 = gravity_2 + hs * w0 * w0
     if scalars[FRICTION] != 0.0:
         external0 = external0 + joint[VISCOUS, 0] * w0 + joint[COULOMB, 0] * share0
