@@ -90,7 +90,7 @@ def _open(mode: str, path: Path, robot: Robot, trajectory: Trajectory) -> tuple[
     elif mode == "recorder+thread":
         sink = McapSink(path, robot, trajectory, "closed", writer="thread")
     if mode.startswith("recorder"):
-        return Recorder(sink).start(), sink
+        return Recorder(sink, period=1.0 / trajectory.rate).start(), sink  # as run_stream
     return sink, sink
 
 

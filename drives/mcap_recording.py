@@ -52,7 +52,7 @@ from typing import IO, TYPE_CHECKING, Any
 
 from drives import mcap_layout as layout
 from drives.drive import Direction
-from drives.recorder import RecordingError
+from drives.recorder import RecordingError, idle_pause
 
 if TYPE_CHECKING:
     import can
@@ -764,6 +764,8 @@ class McapSink:
         self._frames: collections.deque[tuple[Any, ...]] = collections.deque()
         self._events: collections.deque[tuple[Any, ...]] = collections.deque()
         self._summary: Any = None
+        self._last_cycle: Any = None  # the latest cycle record fed, for its phase
+        self.period = 1.0 / trajectory.rate
         self._started = False
         self._stop = threading.Event()
         self._rx = Direction.RX
@@ -865,11 +867,19 @@ class McapSink:
 
     def _run(self) -> None:
         try:
-            while not self._stop.wait(self.tick):
+            while not self._stop.wait(self._pause()):
                 self._feed()
             self._feed()
         except (RecordingError, OSError, ValueError) as exc:
             self._failure = str(exc)
+
+    def _pause(self) -> float:
+        """About ``tick``, to just after a cycle's frames are out: the batch this thread
+        builds and pickles holds the interpreter lock for a few hundred microseconds, in
+        the loop's idle part of a period, not on its wake-up (:func:`idle_pause`)."""
+        cycles = self._cycles
+        last = cycles[-1] if cycles else self._last_cycle
+        return idle_pause(self.clock(), last, self.period, self.tick)
 
     def _feed(self) -> None:
         batch = self._collect()
@@ -884,6 +894,8 @@ class McapSink:
             stamp, kind, message, cycle, t, level = self._events.popleft()
             events.append((self._ns(stamp), kind, message, cycle, t, level))
         records = _take(self._cycles, len(self._cycles))
+        if records:
+            self._last_cycle = records[-1]
         if records and not self._started:
             self._started = True
             first = records[0]

@@ -17,6 +17,26 @@ from typing import IO, Any, Protocol
 
 from manipulator.errors import ArmdriveError
 
+# How long after a cycle's frames went out a background thread's round may start.
+IDLE_MARGIN = 50e-6
+
+
+def idle_pause(now: float, last: Any, period: float | None, pause: float) -> float:
+    """How long a thread that works every ``pause`` s on the loop's records should wait, so
+    that its round starts just after a cycle's frames are out (``last``: the latest cycle
+    record, its ``start`` and ``compute`` on the clock ``now`` is on; cycles ``period``
+    apart). Its round then holds the interpreter lock in the loop's idle part of a period,
+    not when the loop wakes for its next deadline, which it would otherwise delay by the
+    round's length. ``pause`` as it is when there is no record yet or no period."""
+    start = getattr(last, "start", None)
+    if start is None or not period or period <= 0.0:
+        return pause
+    after = start + getattr(last, "compute", 0.0) + IDLE_MARGIN
+    wake = now + pause
+    if after >= wake:
+        return pause
+    return after + math.ceil((wake - after) / period) * period - now
+
 
 class RecordingError(ArmdriveError, OSError):
     """A recording that cannot be written or read."""
@@ -69,7 +89,8 @@ class Recorder:
     The buffer is a deque the loop appends to and the thread pops from (both atomic under
     the GIL): no lock or condition on the loop's path, which costs it well under a
     microsecond a record where a ``queue.Queue`` costs some 20. The thread wakes every
-    ``poll`` s.
+    ``poll`` s, with ``period`` (the loop's) just after a cycle's frames are out
+    (:func:`idle_pause`).
     """
 
     def __init__(
@@ -79,8 +100,10 @@ class Recorder:
         status: Callable[[Any], None] | None = None,
         status_period: float = 0.25,
         poll: float = 0.005,
+        period: float | None = None,
     ) -> None:
         self.sink = sink
+        self.period = period
         self.status = status
         self.status_period = status_period
         self.poll = poll
@@ -116,10 +139,11 @@ class Recorder:
     def _drain(self) -> None:
         import time
 
+        last = None
         while True:
-            finished = self._done.wait(self.poll)
+            finished = self._done.wait(idle_pause(time.monotonic(), last, self.period, self.poll))
             while self._buffer:
-                record = self._buffer.popleft()
+                record = last = self._buffer.popleft()
                 if self.sink is not None and self.error is None:
                     try:
                         self.sink.write(record)

@@ -110,7 +110,7 @@ def run_stream(
         add_frame = getattr(sink, "add_frame", None)
         if add_frame is not None:
             network.add_tap(add_frame)
-        recorder = Recorder(sink, status=status).start()
+        recorder = Recorder(sink, status=status, period=1.0 / trajectory.rate).start()
         try:
             drives = build_drives(robot, network)
             guest_cpu = None

@@ -11,6 +11,8 @@ from typing import Any
 
 import can
 import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
 
 from drives.drive import Direction
 from drives.mcap_recording import McapSink
@@ -148,3 +150,32 @@ def record_run(
         sink.write_summary(summary)
     sink.close()
     return RecordedRun(Path(path), list(records), list(frames), summary, sink)
+
+
+@dataclass
+class _Cycle:
+    start: float
+    compute: float
+
+
+@given(
+    now=st.floats(0.0, 1e5),
+    behind=st.floats(0.0, 0.05),
+    compute=st.floats(0.0, 5e-4),
+    period=st.sampled_from([1e-3, 5e-4, 2e-3]),
+    pause=st.floats(1e-3, 0.02),
+)
+def test_a_background_round_starts_in_the_loops_idle_part_of_a_period(
+    now: float, behind: float, compute: float, period: float, pause: float
+) -> None:
+    """The recorder's and the MCAP feeder's rounds wait about their pause, and end it just
+    after a cycle's frames are out (a whole number of periods after the latest record's)."""
+    from drives.recorder import IDLE_MARGIN, idle_pause
+
+    last = _Cycle(start=now - behind, compute=compute)
+    wait = idle_pause(now, last, period, pause)
+    assert pause - 1e-9 <= wait <= pause + period + 1e-9
+    periods = (now + wait - (last.start + compute + IDLE_MARGIN)) / period
+    assert abs(periods - round(periods)) < 1e-6
+    assert idle_pause(now, None, period, pause) == pause
+    assert idle_pause(now, last, None, pause) == pause
