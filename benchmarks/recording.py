@@ -5,13 +5,13 @@ Run: python benchmarks/recording.py [--quick]
 Printed, side by side:
 
 1. The recorder's cost on the loop thread: a 1 kHz two-joint stand-in for the streaming
-   loop (absolute deadlines, the same hand-over as ``StreamLoop``: one ``CycleRecord`` a
-   cycle and the CiA 402 cycle's five frames - two RPDOs, SYNC, two TPDOs - through the
-   network tap) with no recording, the ``Recorder`` alone (its queue), the ``McapSink``
-   alone and behind the ``Recorder`` (run_stream's wiring) with its writer process, and
-   with its writer thread: microseconds per cycle spent in the hand-over on the loop thread
-   (target <= 50), the loop's lateness p50/p99/max and deadlines missed, and this
-   process's CPU per cycle.
+   loop (absolute deadlines, at the loop's scheduling, the same hand-over as
+   ``StreamLoop``: one ``CycleRecord`` a cycle and the CiA 402 cycle's five frames - two
+   RPDOs, SYNC, two TPDOs - through the network tap) with no recording, the ``Recorder``
+   alone (its queue), the ``McapSink`` alone and behind the ``Recorder`` (run_stream's
+   wiring) with its writer process, and with its writer thread: microseconds per cycle
+   spent in the hand-over on the loop thread (target <= 50), the loop's lateness
+   p50/p99/max and deadlines missed, and this process's CPU per cycle.
 2. The real streaming loop on the embedded default (simulated drives on an in-process
    bus), ``configs/example_3a.yaml`` (CiA 402 at 1 kHz) and ``configs/odrive_arm.yaml``
    (ODrive at 500 Hz): recording off, on with the writer process, on with the writer
@@ -49,6 +49,7 @@ from drives.mcap_recording import McapRecording, McapSink  # noqa: E402
 from drives.recorder import Recorder  # noqa: E402
 from drives.replay import load_recording, replay_summary  # noqa: E402
 from drives.stream import CycleRecord  # noqa: E402
+from drives.timing import realtime  # noqa: E402
 from manipulator import load_robot  # noqa: E402
 from manipulator.robot import Robot  # noqa: E402
 from manipulator.trajectory import Trajectory, plan  # noqa: E402
@@ -108,42 +109,43 @@ def loop_stand_in(
     samples = trajectory.n_samples
     plan_q = trajectory.q.tolist()
     plan_tau = trajectory.tau.tolist()
-    cpu0 = time.process_time()
-    t0 = time.perf_counter() + PERIOD
-    clock = time.perf_counter
-    for k in range(cycles):
-        deadline = t0 + k * PERIOD
-        remaining = deadline - clock()
-        if remaining > 2e-4:
-            time.sleep(remaining - 1.5e-4)  # the loop's poll(timeout) releases the GIL too
-        while clock() < deadline:
-            pass
-        start = clock()
-        lateness[k] = start - deadline
-        i = k % samples
-        q = plan_q[i]
-        torque = plan_tau[i]
-        record = CycleRecord(
-            k,
-            i * PERIOD,
-            start,
-            start - deadline,
-            5e-5,
-            (torque[0] / 50, torque[1] / 20),
-            tuple(torque),
-            tuple(q),
-            (0.0, 0.0),
-            (1e-5, -1e-5),
-        )
-        begin = clock()
-        if tap is not None:
-            for message, direction in frames:
-                message.timestamp = start
-                tap(message, direction)
-        if put is not None:
-            put(record)
-        handover[k] = clock() - begin
-    cpu = time.process_time() - cpu0
+    with realtime(robot.spec.stream.realtime_priority):  # as the loop runs
+        cpu0 = time.process_time()
+        t0 = time.perf_counter() + PERIOD
+        clock = time.perf_counter
+        for k in range(cycles):
+            deadline = t0 + k * PERIOD
+            remaining = deadline - clock()
+            if remaining > 2e-4:
+                time.sleep(remaining - 1.5e-4)  # the loop's poll(timeout) releases the GIL too
+            while clock() < deadline:
+                pass
+            start = clock()
+            lateness[k] = start - deadline
+            i = k % samples
+            q = plan_q[i]
+            torque = plan_tau[i]
+            record = CycleRecord(
+                k,
+                i * PERIOD,
+                start,
+                start - deadline,
+                5e-5,
+                (torque[0] / 50, torque[1] / 20),
+                tuple(torque),
+                tuple(q),
+                (0.0, 0.0),
+                (1e-5, -1e-5),
+            )
+            begin = clock()
+            if tap is not None:
+                for message, direction in frames:
+                    message.timestamp = start
+                    tap(message, direction)
+            if put is not None:
+                put(record)
+            handover[k] = clock() - begin
+        cpu = time.process_time() - cpu0
     if recorder is not None:
         recorder.close()
     late = lateness[1:]
