@@ -85,14 +85,21 @@ def bare_loop(seconds: float, rate: float = 1000.0) -> dict[str, float]:
                 time.sleep(pause)
             late[k] = time.monotonic() - deadline
         cpu = time.thread_time() - cpu
+    return {**_figures(late, period, cpu / cycles, cpu / cycles), "completed": 1.0}
+
+
+def _figures(
+    lateness: np.ndarray, period: float, cpu_loop: float, cpu_process: float
+) -> dict[str, float]:
+    """The benchmark's figures for a loop timed by hand: each cycle's lateness (s) and its
+    CPU per cycle."""
     return {
-        "missed": 100.0 * float(np.mean(late > period)),
-        "p50": float(np.percentile(late, 50)),
-        "p99": float(np.percentile(late, 99)),
-        "max": float(late.max()),
-        "cpu_loop": cpu / cycles,
-        "cpu_process": cpu / cycles,
-        "completed": 1.0,
+        "missed": 100.0 * float(np.mean(lateness > period)),
+        "p50": float(np.percentile(lateness, 50)),
+        "p99": float(np.percentile(lateness, 99)),
+        "max": float(lateness.max()),
+        "cpu_loop": cpu_loop,
+        "cpu_process": cpu_process,
     }
 
 
@@ -269,15 +276,7 @@ def canopen_anchor(robot: Robot, bus: Any) -> dict[str, float]:
     for node in nodes:
         node.sdo["Controlword"].raw = 0x02
     network.disconnect()
-    lateness = np.array(late)
-    return {
-        "missed": 100.0 * float(np.mean(lateness > period)),
-        "p50": float(np.percentile(lateness, 50)),
-        "p99": float(np.percentile(lateness, 99)),
-        "max": float(lateness.max()),
-        "cpu_loop": thread_cpu / cycles,
-        "cpu_process": cpu / cycles,
-    }
+    return _figures(np.array(late), period, thread_cpu / cycles, cpu / cycles)
 
 
 RATES = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 4000.0)

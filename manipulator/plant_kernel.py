@@ -721,12 +721,6 @@ def _period(
         # stages and substeps (its accelerations are exactly 0).
         if sub == 0 and begun:
             share0, share1 = after_share0, after_share1
-        else:
-            if sub == 0 or not fixed0:
-                share0 = _share(w0, smoothing, needs_share)
-            if sub == 0 or not fixed1:
-                share1 = _share(w1, smoothing, needs_share)
-        if sub == 0 and begun:
             k1a0, k1a1 = _motion(
                 m11,
                 m12,
@@ -746,6 +740,10 @@ def _period(
                 lossless,
             )
         else:
+            if sub == 0 or not fixed0:
+                share0 = _share(w0, smoothing, needs_share)
+            if sub == 0 or not fixed1:
+                share1 = _share(w1, smoothing, needs_share)
             k1a0, k1a1 = _accelerate(
                 r,
                 start,
