@@ -198,6 +198,10 @@ _I32: Final = (-0x8000_0000, 0x7FFF_FFFF)
 _TOLERATED_ON_UNUSED_PDO: Final = frozenset({SdoAbortCode.NO_OBJECT, SdoAbortCode.READ_ONLY})
 
 
+_TPDO1_SIZE: Final = TPDO1.size
+_TPDO2_SIZE: Final = TPDO2.size
+
+
 def _saturate(value: float, limits: tuple[int, int]) -> int:
     """``value`` rounded to an integer of the range ``limits`` (a NaN is a DriveError)."""
     low, high = limits
@@ -508,7 +512,7 @@ class Cia402Drive(Drive):
     def _on_tpdo1(self, message: can.Message) -> None:
         """Position and velocity actual, every SYNC: one feedback update."""
         data = message.data
-        if len(data) != TPDO1.size:
+        if len(data) != _TPDO1_SIZE:
             if message.is_remote_frame:
                 return
             raise FrameDecodeError(f"{TPDO1.name} has {TPDO1.size} data bytes, got {len(data)}")
@@ -522,7 +526,7 @@ class Cia402Drive(Drive):
     def _on_tpdo2(self, message: can.Message) -> None:
         """Statusword and torque actual, every 10th SYNC."""
         data = message.data
-        if len(data) != TPDO2.size:
+        if len(data) != _TPDO2_SIZE:
             if message.is_remote_frame:
                 return
             raise FrameDecodeError(f"{TPDO2.name} has {TPDO2.size} data bytes, got {len(data)}")

@@ -73,6 +73,7 @@ class Network:
         self.bus = bus
         self.clock = clock
         self._subscribers: dict[int, list[Subscriber]] = {}
+        self._routes: dict[int, tuple[Subscriber, ...]] = {}  # the same, as dispatch reads it
         self._taps: list[Tap] = []
         self.sent = 0
         self.received = 0
@@ -82,17 +83,20 @@ class Network:
         self._logged_undecodable = False
         self._batch: list[str] | None = None  # a batch's < send > elements, to write
         self._write_raw = _socketcand_writer(bus)
+        self._answers_inline: Callable[[], bool] | None = getattr(bus, "answers_inline", None)
         import can
 
         self._errors = (can.CanError, OSError)  # what a bus raises that is a bus error
 
     def subscribe(self, can_id: int, callback: Subscriber) -> None:
         self._subscribers.setdefault(can_id, []).append(callback)
+        self._routes[can_id] = tuple(self._subscribers[can_id])
 
     def unsubscribe(self, can_id: int, callback: Subscriber) -> None:
         callbacks = self._subscribers.get(can_id, [])
         if callback in callbacks:
             callbacks.remove(callback)
+            self._routes[can_id] = tuple(callbacks)
 
     def add_tap(self, tap: Tap) -> None:
         """Call ``tap(message, direction)`` for every frame sent or received."""
@@ -148,7 +152,8 @@ class Network:
             self.bus_errors += 1
             self.last_error = "error frame on the bus"
             return
-        for callback in tuple(self._subscribers.get(message.arbitration_id, ())):
+        # A snapshot: a callback may (un)subscribe while the frame is being handed out.
+        for callback in self._routes.get(message.arbitration_id, ()):
             try:
                 callback(message)
             except FrameDecodeError as exc:
@@ -180,6 +185,20 @@ class Network:
             self.dispatch(message)
             count += 1
             wait = 0.0
+
+    def idle(self, seconds: float) -> None:
+        """Sleep ``seconds`` without taking frames: what arrives meanwhile waits in the bus's
+        queue (python-can's, or the kernel's socket buffer) for the next :meth:`poll`. The
+        streaming loop idles to each deadline and then takes the period's frames in one
+        :meth:`poll`, one wake-up a cycle instead of one per arriving frame."""
+        time.sleep(seconds)
+
+    def settle(self) -> None:
+        """Have the frames just sent answered, where that happens in this thread (simulated
+        drives served inline on the in-process bus, :meth:`InProcessBus.serve_inline`), and
+        take the replies; on any other bus, nothing."""
+        if self._answers_inline is not None and self._answers_inline():
+            self.poll(0.0)
 
     def wait_for(self, predicate: Callable[[], bool], timeout: float, what: str) -> None:
         """Poll until ``predicate()`` holds, or raise :class:`DriveTimeoutError` naming ``what``."""
@@ -325,6 +344,7 @@ class Drive(ABC):
             "current": self.limits.current,
             "velocity": self.limits.velocity,
         }[self.reference_kind]
+        self._heartbeat_timeout = joint.drive.heartbeat_timeout
         self.feedback = Feedback()
         self.counters = DriveCounters()
         self._stopped = False
@@ -376,11 +396,9 @@ class Drive(ABC):
             return f"{self.name}: {feedback.fault}"
         if feedback.state is DriveState.FAULT:
             return f"{self.name}: drive reports a fault"
-        timeout = self.joint.drive.heartbeat_timeout
-        if (
-            math.isfinite(feedback.heartbeat)
-            and self.network.clock() - feedback.heartbeat > timeout
-        ):
+        heartbeat = feedback.heartbeat  # -inf until the first one
+        if heartbeat > -math.inf and self.network.clock() - heartbeat > self._heartbeat_timeout:
+            timeout = self._heartbeat_timeout
             return f"{self.name}: heartbeat lost (none for more than {timeout * 1e3:.0f} ms)"
         return None
 

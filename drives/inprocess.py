@@ -4,7 +4,7 @@ python-can's :class:`~can.interfaces.virtual.VirtualBus` delivers a ``deepcopy``
 frame to every other bus on the channel; a deepcopy of a :class:`can.Message` costs about
 20 us here, several times the rest of a frame's path, and a 1 kHz loop sends three to five
 frames a cycle. :class:`InProcessBus` is that same bus (same channels, same queues, so it
-talks to plain ``virtual`` buses in the same process) with the copy built field by field,
+talks to plain ``virtual`` buses in the same process) with the copy built slot by slot,
 and an unbounded receive queue that is a :class:`queue.SimpleQueue` (written in C: a put and
 a get cost a tenth of :class:`queue.Queue`'s lock and condition calls in Python).
 
@@ -54,53 +54,68 @@ class InProcessBus(VirtualBus):
         else:
             _served[id(self.queue)] = answer
 
+    def answers_inline(self) -> bool:
+        """Whether a receive on this bus runs answers of inline-served buses."""
+        return bool(_served) and not getattr(_answering, "active", False)
+
     def shutdown(self) -> None:
         _served.pop(id(self.queue), None)
         super().shutdown()
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
-        """:meth:`can.BusABC.recv`, after the answers owed by inline-served buses."""
-        if _served and not getattr(_answering, "active", False):
-            _answer_waiting(self)
+        """:meth:`can.BusABC.recv`; when no frame of this bus's own is waiting, first the
+        answers owed by inline-served buses."""
         if self._filters is not None:
+            if self.answers_inline():
+                _answer_waiting(self)
             return super().recv(timeout)
         self._check_if_open()
+        own = self.queue
+        try:
+            return own.get_nowait()
+        except queue.Empty:
+            pass
+        if _served and not getattr(_answering, "active", False):
+            _answer_waiting(self)
         try:
             if timeout == 0:
-                return self.queue.get_nowait()
-            return self.queue.get(timeout=timeout)
+                return own.get_nowait()
+            return own.get(timeout=timeout)
         except queue.Empty:
             return None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """python-can's virtual ``send``: a copy of ``msg`` to every other bus on the
+        channel, built slot by slot (a third of what ``can.Message(...)`` costs)."""
         self._check_if_open()
         timestamp = msg.timestamp if self.preserve_timestamps else time.time()
         all_sent = True
-        data = bytes(msg.data)
+        data = msg.data
         for bus_queue in self.channel:
             if bus_queue is self.queue and not self.receive_own_messages:
                 continue
-            copy = can.Message(
-                timestamp=timestamp,
-                arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id,
-                is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame,
-                channel=self.channel_id,
-                dlc=msg.dlc,
-                data=bytearray(data),
-                is_fd=msg.is_fd,
-                is_rx=bus_queue is not self.queue,
-                bitrate_switch=msg.bitrate_switch,
-                error_state_indicator=msg.error_state_indicator,
-                check=False,
-            )
+            copy = _new_message(can.Message)
+            copy.timestamp = timestamp
+            copy.arbitration_id = msg.arbitration_id
+            copy.is_extended_id = msg.is_extended_id
+            copy.is_remote_frame = msg.is_remote_frame
+            copy.is_error_frame = msg.is_error_frame
+            copy.channel = self.channel_id
+            copy.dlc = msg.dlc
+            copy.data = bytearray(data)
+            copy.is_fd = msg.is_fd
+            copy.is_rx = bus_queue is not self.queue
+            copy.bitrate_switch = msg.bitrate_switch
+            copy.error_state_indicator = msg.error_state_indicator
             try:
                 bus_queue.put(copy, block=True, timeout=timeout)
             except queue.Full:
                 all_sent = False
         if not all_sent:
             raise can.CanOperationError("Could not send message to one or more recipients")
+
+
+_new_message = can.Message.__new__
 
 
 def _answer_waiting(receiver: InProcessBus) -> None:

@@ -75,7 +75,7 @@ class SimulatedDrives:
         self._expected: float | None = None  # when the next boundary is due
         # (clock, periods) of the latest boundaries that moved the arm more than one period
         self.catch_ups: collections.deque[tuple[float, int]] = collections.deque(maxlen=1000)
-        self._held = np.zeros(len(self.joints))
+        self._held = np.zeros((1, len(self.joints)))  # (runs, n): the plant's own shape
         self._seen = [0] * len(self.joints)
         self._ratios = [float(joint.spec.gear.ratio) for joint in self.joints]
         # One encoder count, motor side.
@@ -138,8 +138,10 @@ class SimulatedDrives:
         """The references each drive acts on from now to the next boundary."""
         self._held = np.array(
             [
-                joint.reference if joint.enabled and not joint.faulted else 0.0
-                for joint in self.joints
+                [
+                    joint.reference if joint.enabled and not joint.faulted else 0.0
+                    for joint in self.joints
+                ]
             ]
         )
 

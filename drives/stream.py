@@ -32,7 +32,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -47,9 +47,10 @@ if TYPE_CHECKING:
     from manipulator.trajectory import Trajectory
 
 
-@dataclass(frozen=True)
-class CycleRecord:
-    """What one cycle saw and did (SI; references motor side, feedback joint side)."""
+class CycleRecord(NamedTuple):
+    """What one cycle saw and did (SI; references motor side, feedback joint side). A
+    named tuple: built once a cycle on the loop's thread, at a third of a frozen
+    dataclass's cost."""
 
     cycle: int
     t: float  # trajectory time of the cycle, s
@@ -295,6 +296,8 @@ class StreamLoop:
         clock = self.clock
         network = self.network
         drives = self.drives.drives
+        stop_requested = self.stop_request.is_set
+        timeout_cycles = self.robot.spec.stream.feedback_timeout_cycles
         tighten_timer_slack()
         # No cyclic garbage collection during the run: a collection pauses every thread for
         # milliseconds, and the loop's per-cycle objects are freed by reference counting.
@@ -310,17 +313,15 @@ class StreamLoop:
         cycles = 0
         while k < samples:
             deadline = t0 + k * period
+            remaining = deadline - clock()
+            if remaining > 0:
+                network.idle(remaining)
+            start = clock()
             try:
-                remaining = deadline - clock()
-                if remaining <= 0:  # late: still take the frames that are waiting
-                    network.poll(0.0)
-                while remaining > 0:
-                    network.poll(remaining)
-                    remaining = deadline - clock()
+                network.poll(0.0)  # the period's frames: feedback, heartbeats, EMCY
             except DriveError as exc:
                 self._fault(summary, k, str(exc))
                 break
-            start = clock()
             late = start - deadline
             if late > period:  # skip to the cycle the clock is in: no catch-up burst
                 skipped = min(int(late // period), samples - 1 - k)
@@ -329,15 +330,24 @@ class StreamLoop:
                 deadline += skipped * period
                 late = start - deadline
             lateness[k] = late
-            # 1. feedback, 2. the supervisor
-            theta = [d.feedback.position for d in drives]
-            omega = [d.feedback.velocity for d in drives]
-            reason = None
-            if self.stop_request.is_set():
-                reason = "stop requested (Ctrl-C / SIGTERM)"
+            # 1. feedback, 2. the supervisor. The feedback is the state at the previous
+            # cycle's SYNC (or step): the error is judged against the plan at that instant.
+            measured = self.plan_q[previous]
+            theta = []
+            omega = []
+            errors = []
+            reason = "stop requested (Ctrl-C / SIGTERM)" if stop_requested() else None
             feedback_late = False
             for i, drive in enumerate(drives):
-                updates = drive.feedback.updates
+                feedback = drive.feedback
+                position = feedback.position
+                theta.append(position)
+                omega.append(feedback.velocity)
+                error = measured[i] - position
+                errors.append(error)
+                if abs(error) > max_error[i]:
+                    max_error[i] = abs(error)
+                updates = feedback.updates
                 if updates == last_updates[i]:
                     stale[i] += 1
                     feedback_late = True
@@ -346,21 +356,14 @@ class StreamLoop:
                     last_updates[i] = updates
                 if reason is None:
                     reason = drive.fault()
-                if reason is None and stale[i] > self.robot.spec.stream.feedback_timeout_cycles:
+                if reason is None and stale[i] > timeout_cycles:
                     reason = f"{drive.name}: feedback missing for {stale[i]} cycles"
-            # The feedback is the state at the previous cycle's SYNC (or step): the error is
-            # judged against the plan at that instant.
-            measured = self.plan_q[previous]
-            errors = [qd_ - q for qd_, q in zip(measured, theta, strict=True)]
             q_d = self.plan_q[k]
             if reason is None:
                 reason = self._judge(theta, errors)
             if reason is not None:
                 self._fault(summary, k, reason)
                 break
-            for i, e in enumerate(errors):
-                if abs(e) > max_error[i]:
-                    max_error[i] = abs(e)
             # 3. the reference, 4. the frames
             if self.mode == "closed":
                 # The feedback is a period old (the state at the last SYNC): carried forward
@@ -417,6 +420,11 @@ class StreamLoop:
                     )
                 )
             k += 1
+            try:
+                network.settle()  # inline simulated drives answer now, not at the deadline
+            except DriveError as exc:
+                self._fault(summary, k, str(exc))
+                break
         cpu = time.thread_time() - cpu_start
         guest = self.guest_cpu() - guest_start
         if collecting:

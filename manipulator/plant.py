@@ -902,7 +902,9 @@ class Plant:
         kernel = self.compiled()
         if kernel is None:
             return self.step_numpy(state, command, dt)
-        return kernel.step(_kernel_state(state), self._kernel_array(command), float(dt))
+        if state is not kernel.last:  # the kernel's own output is already in its layout
+            state = _kernel_state(state)
+        return kernel.step(state, self._kernel_array(command), float(dt))
 
     def _kernel_array(self, command: ArrayLike) -> FloatArray:
         array = np.asarray(command, dtype=float)

@@ -1204,6 +1204,7 @@ class CompiledPlant:
         assert isinstance(body, _TwoLinkBody)
         runs, n = plant.runs, plant.n_joints
         self.plant = plant
+        self.last: object = None  # the state step() returned last: in the kernel's layout
         self.body = np.ascontiguousarray(
             np.column_stack(
                 (body.m11_fixed, body.b, body.h, np.broadcast_to(body.m22, runs), body.g1, body.g2)
@@ -1303,11 +1304,9 @@ class CompiledPlant:
         t = state.t
         substeps = self.plant.substeps
         table = self.table(t, t + (substeps - 1) * (dt / substeps))
-        shape = state.q.shape
-        q, qd, current, torque, position, rate, stall_time, use = (
-            np.empty(shape) for _ in range(8)
-        )
-        stalled = np.empty(shape, dtype=bool)
+        # One allocation for the eight float arrays of the new state (C-contiguous rows).
+        q, qd, current, torque, position, rate, stall_time, use = np.empty((8, *state.q.shape))
+        stalled = np.empty(state.q.shape, dtype=bool)
         step_runs(
             t,
             dt,
@@ -1336,7 +1335,7 @@ class CompiledPlant:
             stall_time,
             use,
         )
-        return PlantState(
+        self.last = result = PlantState(
             t + dt,
             q,
             qd,
@@ -1349,6 +1348,7 @@ class CompiledPlant:
             stall_time,
             use,
         )
+        return result
 
     # --- the closed loop --------------------------------------------------------------------
 
