@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from typing import TYPE_CHECKING, Final
 
 import can
@@ -245,12 +245,11 @@ class Cia402Drive(Drive):
         self._rad_s_per_velocity_unit = TWO_PI / velocity_units_per_turn_s
         self._per_mille_per_newton_metre = math.nan
         self._newton_metre_per_per_mille = math.nan
+        # What the reference is sent as: SI times the scale, an integer of the range
+        # (per mille of rated torque in 16 bits, or velocity units in 32).
+        self._reference_range = _I32 if self.reference_kind == "velocity" else _I16
+        self._reference_scale = math.nan
         self._set_rated_torque(self.rated_torque)
-        self._encode_reference: Callable[[float], int] = {
-            "torque": self._torque_reference,
-            "current": self._current_reference,
-            "velocity": self._velocity_reference,
-        }[self.reference_kind]
 
         # Preallocated frames for the cycle; the payloads are packed in place.
         self._rpdo1_layout = _RPDO1_LAYOUTS[self.reference_kind]
@@ -289,15 +288,11 @@ class Cia402Drive(Drive):
         self.rated_torque = rated_torque
         self._per_mille_per_newton_metre = 1000.0 / rated_torque
         self._newton_metre_per_per_mille = rated_torque / 1000.0
-
-    def _torque_reference(self, torque: float) -> int:
-        return _saturate(torque * self._per_mille_per_newton_metre, _I16)
-
-    def _current_reference(self, current: float) -> int:
-        return _saturate(current * self._torque_constant * self._per_mille_per_newton_metre, _I16)
-
-    def _velocity_reference(self, velocity: float) -> int:
-        return _saturate(velocity / self._rad_s_per_velocity_unit, _I32)
+        self._reference_scale = {
+            "torque": self._per_mille_per_newton_metre,
+            "current": self._torque_constant * self._per_mille_per_newton_metre,
+            "velocity": 1.0 / self._rad_s_per_velocity_unit,
+        }[self.reference_kind]
 
     # --- protocol-wide hooks --------------------------------------------------------------
 
@@ -496,7 +491,8 @@ class Cia402Drive(Drive):
     # --- the cycle ------------------------------------------------------------------------
 
     def _send_reference(self, value: float) -> None:
-        self._rpdo1_pack_into(self._rpdo1.data, 0, self._controlword, self._encode_reference(value))
+        reference = _saturate(value * self._reference_scale, self._reference_range)
+        self._rpdo1_pack_into(self._rpdo1.data, 0, self._controlword, reference)
         self.network.send(self._rpdo1)
 
     def _send_stop(self) -> None:

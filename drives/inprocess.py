@@ -70,16 +70,14 @@ class InProcessBus(VirtualBus):
                 _answer_waiting(self)
             return super().recv(timeout)
         self._check_if_open()
-        own = self.queue
-        try:
+        own = self.queue  # this bus is its only reader: a frame counted is a frame got
+        if own.qsize():
             return own.get_nowait()
-        except queue.Empty:
-            pass
         if _served and not getattr(_answering, "active", False):
             _answer_waiting(self)
+        if timeout == 0:
+            return own.get_nowait() if own.qsize() else None
         try:
-            if timeout == 0:
-                return own.get_nowait()
             return own.get(timeout=timeout)
         except queue.Empty:
             return None
