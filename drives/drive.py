@@ -82,7 +82,14 @@ class Network:
         self.last_error: str | None = None
         self._logged_undecodable = False
         self._batch: list[str] | None = None  # a batch's < send > elements, to write
-        self._write_raw = _socketcand_writer(bus)
+        from drives.socketcand_client import SocketcandConnection
+
+        # On python-can's socketcand client, its connection read and written directly.
+        self._connection = SocketcandConnection.of(bus)
+        self._write_raw = (
+            self._connection.write if self._connection is not None else _socketcand_writer(bus)
+        )
+        self._recv = self._connection.recv if self._connection is not None else bus.recv
         self._answers_inline: Callable[[], bool] | None = getattr(bus, "answers_inline", None)
         import can
 
@@ -157,14 +164,7 @@ class Network:
             try:
                 callback(message)
             except FrameDecodeError as exc:
-                self.undecodable += 1
-                if not self._logged_undecodable:
-                    self._logged_undecodable = True
-                    log.warning(
-                        "undecodable frame 0x%03X: %s (counting the rest silently)",
-                        message.arbitration_id,
-                        exc,
-                    )
+                self._undecodable(1, f"0x{message.arbitration_id:03X}: {exc}")
 
     def poll(self, timeout: float = 0.0) -> int:
         """Dispatch every frame that arrives within ``timeout`` s (0: only those waiting).
@@ -174,17 +174,29 @@ class Network:
         """
         count = 0
         wait = timeout
-        recv = self.bus.recv
+        recv = self._recv
         while True:
             try:
                 message = recv(timeout=wait)
             except self._errors as exc:
                 raise self._bus_error("receive", exc) from None
             if message is None:
-                return count
+                break
             self.dispatch(message)
             count += 1
             wait = 0.0
+        connection = self._connection
+        if connection is not None and connection.garbled:
+            garbled, connection.garbled = connection.garbled, 0
+            self._undecodable(garbled, "an element of the socketcand stream that is no frame")
+        return count
+
+    def _undecodable(self, count: int, what: str) -> None:
+        """Count undecodable frames; the first is logged, the rest counted silently."""
+        self.undecodable += count
+        if not self._logged_undecodable:
+            self._logged_undecodable = True
+            log.warning("undecodable frame: %s (counting the rest silently)", what)
 
     def idle(self, seconds: float) -> None:
         """Sleep ``seconds`` without taking frames: what arrives meanwhile waits in the bus's
@@ -231,7 +243,8 @@ class _Batch:
 
 def _socketcand_writer(bus: can.BusABC) -> Callable[[str], None] | None:
     """python-can's socketcand client's raw write (its ``send`` is one such write per
-    frame), or None for any other bus."""
+    frame), or None for any other bus: where :class:`SocketcandConnection` finds no
+    connection to write to."""
     from can.interfaces.socketcand import SocketCanDaemonBus
 
     if isinstance(bus, SocketCanDaemonBus):

@@ -673,19 +673,29 @@ def test_armdrive_bus_serve_refuses_a_non_loopback_host() -> None:
 def test_a_network_batch_is_one_write_and_arrives_whole_and_in_order(
     buses: list[can.BusABC], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """drives.drive.Network.batch: a cycle's frames in one TCP write on a socketcand bus."""
+    """drives.drive.Network.batch: a cycle's frames in one TCP write on a socketcand bus
+    (through the client's connection, drives.socketcand_client; a frame outside a batch
+    through the client's own send)."""
     from drives.drive import Network
+    from drives.socketcand_client import SocketcandConnection
 
     sender, receiver = buses[0], buses[1]
     writes: list[str] = []
     write = sender._tcp_send  # type: ignore[attr-defined]
+    write_connection = SocketcandConnection.write
 
     def counted(text: str) -> None:
         writes.append(text)
         write(text)
 
+    def counted_connection(connection: SocketcandConnection, text: str) -> None:
+        writes.append(text)
+        write_connection(connection, text)
+
     monkeypatch.setattr(sender, "_tcp_send", counted)
+    monkeypatch.setattr(SocketcandConnection, "write", counted_connection)
     network = Network(sender)
+    assert network._connection is not None
     frames = [frame(0x201, b"\x0f\x00\x10\x27"), frame(0x202, b"\x0f\x00"), frame(0x080)]
     with network.batch():
         for message in frames:

@@ -1,0 +1,157 @@
+"""The streaming loop's side of python-can's ``socketcand`` client: its socket, read and
+written without the per-call overhead of the client's own ``recv`` and ``send``.
+
+python-can's :class:`~can.interfaces.socketcand.SocketCanDaemonBus` does the handshake and
+owns the connection; once it is open, :class:`Network` reads and writes that connection
+through :class:`SocketcandConnection` instead:
+
+* writes: a cycle's ``< send >`` elements leave in one ``sendall`` (the client writes each
+  frame on its own, after formatting a debug line for it);
+* reads: everything waiting is taken in one non-blocking ``recv`` and every complete
+  element in it is parsed at once (the client selects before each read, formats a debug
+  line of every read, reads at most 1 KiB and re-slices its buffer for every element).
+
+The elements are the client's: ``< frame ID SECONDS.MICROS DATA >`` (ID of three hex
+digits for an 11-bit frame, eight for a 29-bit one; DATA hex, contiguous or spaced, up to
+64 bytes, flagged as python-can's client flags them: not FD) and
+``< error ... >`` (an error frame). Anything else between ``<`` and ``>`` is an undecodable
+frame, counted by the network; so is a run of bytes that never closes its element. A
+closed connection is a bus error, where the client would report no frame forever.
+
+When the client's private attributes are not where this python-can keeps them, there is
+no fast path and :class:`Network` uses the client's ``recv`` and ``send`` as they are.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+from collections import deque
+from typing import Any
+
+import can
+
+# Longest run without a closing '>' kept for the next read: an element is under 60 bytes.
+_MAX_PARTIAL = 256
+_new_message = can.Message.__new__
+
+
+class SocketcandConnection:
+    """The open connection of a python-can ``socketcand`` bus (see the module docstring)."""
+
+    def __init__(self, bus: Any, sock: socket.socket, waiting: deque[can.Message]) -> None:
+        self.bus = bus
+        self.sock = sock
+        self.channel = bus.channel
+        self.waiting = waiting  # parsed frames not yet handed out (the client's own deque)
+        self.partial = ""  # the start of an element the last read ended inside
+        self.garbled = 0  # undecodable elements seen; the network counts them
+
+    @classmethod
+    def of(cls, bus: can.BusABC) -> SocketcandConnection | None:
+        """The connection of ``bus`` if it is python-can's socketcand client and exposes
+        what this needs (its socket, and no receive filters), else None."""
+        from can.interfaces.socketcand import SocketCanDaemonBus
+
+        if not isinstance(bus, SocketCanDaemonBus) or getattr(bus, "_filters", None):
+            return None
+        sock = getattr(bus, "_SocketCanDaemonBus__socket", None)
+        waiting = getattr(bus, "_SocketCanDaemonBus__message_buffer", None)
+        buffered = getattr(bus, "_SocketCanDaemonBus__receive_buffer", None)
+        if not isinstance(sock, socket.socket) or not isinstance(waiting, deque):
+            return None
+        connection = cls(bus, sock, waiting)
+        if isinstance(buffered, str) and buffered:  # what the client read and kept
+            connection.partial = buffered
+            setattr(bus, "_SocketCanDaemonBus__receive_buffer", "")  # noqa: B010 (mangled)
+        return connection
+
+    def write(self, text: str) -> None:
+        """Write ``< send >`` elements (as :func:`drives.drive._socketcand_send` makes)."""
+        self.sock.sendall(text.encode("ascii"))
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next frame: one already parsed, else whatever arrives within ``timeout`` s
+        (0: only what is waiting; None: wait for it)."""
+        waiting = self.waiting
+        if waiting:
+            return waiting.popleft()
+        if timeout != 0:
+            ready, _, _ = select.select([self.sock], [], [], timeout)
+            if not ready:
+                return None
+        try:
+            chunk = self.sock.recv(65536, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            return None
+        except OSError as exc:
+            raise can.CanOperationError(f"socketcand connection: {exc}") from exc
+        if not chunk:
+            raise can.CanOperationError("socketcand server closed the connection")
+        self._parse(self.partial + chunk.decode("ascii", "replace"))
+        return waiting.popleft() if waiting else None
+
+    def _parse(self, text: str) -> None:
+        """Every complete element of ``text`` into :attr:`waiting`; keeps the incomplete
+        rest in :attr:`partial`."""
+        waiting = self.waiting
+        start = 0
+        end = len(text)
+        while start < end:
+            opening = text.find("<", start)
+            if opening < 0:
+                if text[start:].strip():
+                    self.garbled += 1
+                start = end
+                break
+            if text[start:opening].strip():
+                self.garbled += 1  # bytes outside any element
+            closing = text.find(">", opening)
+            if closing < 0:
+                start = opening
+                break
+            words = text[opening + 1 : closing].split()
+            start = closing + 1
+            message = _frame(words, self.channel)
+            if message is None:
+                self.garbled += 1
+            else:
+                waiting.append(message)
+        rest = text[start:]
+        if len(rest) > _MAX_PARTIAL:
+            self.garbled += 1
+            rest = ""
+        self.partial = rest
+
+
+def _frame(words: list[str], channel: Any) -> can.Message | None:
+    """The frame of one element's words, or None if they are not a frame."""
+    if len(words) < 3 or words[0] not in ("frame", "error"):
+        return None
+    ident = words[1]
+    try:
+        can_id = int(ident, 16)
+        timestamp = float(words[2])
+        data = bytearray.fromhex("".join(words[3:])) if words[0] == "frame" else bytearray(1)
+    except ValueError:
+        return None
+    error = words[0] == "error"
+    extended = len(ident) != 3 or error
+    if error:
+        can_id &= 0x1FFFFFFF  # without the error flag, as python-can's client reads it
+    if len(data) > 64 or can_id > (0x1FFFFFFF if extended else 0x7FF):
+        return None
+    message = _new_message(can.Message)
+    message.timestamp = timestamp
+    message.arbitration_id = can_id
+    message.is_extended_id = extended
+    message.is_remote_frame = False
+    message.is_error_frame = error
+    message.channel = channel
+    message.dlc = len(data)
+    message.data = data
+    message.is_fd = False
+    message.is_rx = True
+    message.bitrate_switch = False
+    message.error_state_indicator = False
+    return message

@@ -1,0 +1,184 @@
+"""drives.socketcand_client: the loop's direct read of python-can's socketcand connection.
+
+Its parse is held to python-can's own (``convert_ascii_message_to_can_message``, the
+client's parser) on the elements the relay writes, split across reads anywhere; garbage is
+counted, never raised; a closed connection is a bus error. Against the real relay with
+python-can's client: tests/test_relay.py.
+"""
+
+from __future__ import annotations
+
+import socket
+from collections import deque
+from collections.abc import Iterator
+from types import SimpleNamespace
+
+import can
+import pytest
+from can.interfaces.socketcand.socketcand import convert_ascii_message_to_can_message
+from hypothesis import given
+from hypothesis import strategies as st
+
+from drives.drive import DriveError, Network
+from drives.relay import _frame_element
+from drives.socketcand_client import SocketcandConnection
+
+
+class Wire:
+    """A connection over a socket pair: ``send`` plays the server."""
+
+    def __init__(self) -> None:
+        self.server, ours = socket.socketpair()
+        self.connection = SocketcandConnection(SimpleNamespace(channel="ch"), ours, deque())
+
+    def send(self, data: bytes) -> None:
+        self.server.sendall(data)
+
+    def take(self, expected: int) -> list[can.Message]:
+        got: list[can.Message] = []
+        while len(got) < expected:
+            message = self.connection.recv(timeout=1.0)
+            assert message is not None, f"only {len(got)} of {expected} frames"
+            got.append(message)
+        assert self.connection.recv(timeout=0) is None
+        return got
+
+    def close(self) -> None:
+        self.server.close()
+        self.connection.sock.close()
+
+
+@pytest.fixture
+def wire() -> Iterator[Wire]:
+    w = Wire()
+    yield w
+    w.close()
+
+
+def element(can_id: int, data: bytes, extended: bool) -> bytes:
+    """What the relay writes for a ``< send >`` of this frame (drives.relay)."""
+    ident = b"%08X" % can_id if extended else b"%03X" % can_id
+    words = [b"send", ident, b"%X" % len(data), *(b"%02x" % byte for byte in data)]
+    made = _frame_element(words, b"1700000000.123456")
+    assert made is not None
+    return made
+
+
+frames = st.tuples(
+    st.booleans(), st.integers(0, 0x1FFFFFFF), st.binary(min_size=0, max_size=8)
+).map(lambda f: (f[1] if f[0] else f[1] & 0x7FF, f[2], f[0]))
+
+
+def fields(message: can.Message) -> tuple[object, ...]:
+    return (
+        message.arbitration_id,
+        message.is_extended_id,
+        message.is_error_frame,
+        bytes(message.data),
+        message.dlc,
+        message.timestamp,
+        message.is_rx,
+    )
+
+
+@given(sent=st.lists(frames, min_size=1, max_size=6), cuts=st.lists(st.integers(0, 400)))
+def test_frames_read_as_python_cans_client_parses_them_however_the_stream_is_cut(
+    sent: list[tuple[int, bytes, bool]], cuts: list[int]
+) -> None:
+    stream = b"".join(element(*f) for f in sent)
+    expected = [
+        convert_ascii_message_to_can_message(text + ">") for text in stream.decode().split(">")[:-1]
+    ]
+    w = Wire()
+    try:
+        pieces, last = [], 0
+        for cut in sorted({c % (len(stream) + 1) for c in cuts}):
+            pieces.append(stream[last:cut])
+            last = cut
+        pieces.append(stream[last:])
+        got: list[can.Message] = []
+        for piece in pieces:
+            if piece:
+                w.send(piece)
+                message = w.connection.recv(timeout=1.0)
+                while message is not None:
+                    got.append(message)
+                    message = w.connection.recv(timeout=0)
+        assert [fields(m) for m in got] == [fields(m) for m in expected]
+        assert all(m.channel == "ch" for m in got)
+        assert w.connection.garbled == 0 and w.connection.partial == ""
+    finally:
+        w.close()
+
+
+def test_an_error_element_is_an_error_frame_as_python_can_reads_it(wire: Wire) -> None:
+    text = "< error 20000004 1700000000.000001 >"
+    wire.send(text.encode())
+    (got,) = wire.take(1)
+    assert fields(got) == fields(convert_ascii_message_to_can_message(text))
+
+
+@pytest.mark.parametrize(
+    "garbage",
+    [
+        b"< frame >",  # no id
+        b"< frame XYZ 1.0 00 >",  # not hex
+        b"< frame 123 1.0 0G >",  # data not hex
+        b"< frame 800 1.0 00 >",  # beyond 11 bits
+        b"< echo >",  # no frame at all
+        b"junk between elements ",
+    ],
+)
+def test_garbage_is_counted_and_the_frames_around_it_still_arrive(
+    wire: Wire, garbage: bytes
+) -> None:
+    wire.send(element(0x181, b"\x01\x02", False) + garbage + element(0x182, b"", False))
+    got = wire.take(2)
+    assert [m.arbitration_id for m in got] == [0x181, 0x182]
+    assert wire.connection.garbled == 1
+
+
+def test_an_element_that_never_closes_is_dropped_not_buffered_forever(wire: Wire) -> None:
+    wire.send(b"< frame 181 1.0 " + b"00" * 200)
+    assert wire.connection.recv(timeout=1.0) is None
+    assert wire.connection.garbled == 1 and wire.connection.partial == ""
+    wire.send(element(0x181, b"\x07", False))
+    assert [bytes(m.data) for m in wire.take(1)] == [b"\x07"]
+
+
+def test_a_closed_connection_is_an_error_not_silence(wire: Wire) -> None:
+    wire.server.close()
+    with pytest.raises(can.CanOperationError, match="closed the connection"):
+        wire.connection.recv(timeout=1.0)
+
+
+def test_the_network_counts_the_garbage_and_stops_on_a_closed_connection(wire: Wire) -> None:
+    network = Network(can.Bus(interface="virtual", channel="socketcand-client-test"))
+    network._connection = wire.connection
+    network._recv = wire.connection.recv
+    heard: list[can.Message] = []
+    network.subscribe(0x181, heard.append)
+    wire.send(b"< nonsense > " + element(0x181, b"\x05", False))
+    assert network.poll(1.0) == 1
+    assert [bytes(m.data) for m in heard] == [b"\x05"]
+    assert network.undecodable == 1
+    wire.server.close()
+    with pytest.raises(DriveError, match="bus error on receive: socketcand server closed"):
+        network.poll(1.0)
+    network.bus.shutdown()
+
+
+def test_a_socketcand_bus_is_read_through_its_connection(relay_bus: can.BusABC) -> None:
+    network = Network(relay_bus)
+    assert network._connection is not None
+    assert network._recv == network._connection.recv
+
+
+@pytest.fixture
+def relay_bus() -> Iterator[can.BusABC]:
+    from drives.relay import serve_in_thread
+
+    with serve_in_thread(port=0) as handle:
+        bus = can.Bus(interface="socketcand", host="127.0.0.1", port=handle.port, channel="c")
+        yield bus
+        bus.shutdown()
