@@ -9,10 +9,11 @@ and an unbounded receive queue that is a :class:`queue.SimpleQueue` (written in 
 a get cost a tenth of :class:`queue.Queue`'s lock and condition calls in Python).
 
 A bus can also be served inline (:meth:`InProcessBus.serve_inline`): the frames waiting for
-it are answered in the thread of whoever next receives on the channel, before that receiver
-reads its own. The embedded default's simulated drives are served so: the loop's wait for
-its next deadline answers the cycle's SYNC, with no thread to wake and no interpreter lock
-to wait for, where a drive thread woken by each frame cost the loop its deadlines.
+it are answered in the thread of whoever next receives on the channel and has no frame of
+its own waiting. The embedded default's simulated drives are served so: the loop takes the
+answer to its cycle's SYNC right after sending it (:meth:`drives.drive.Network.settle`),
+with no thread to wake and no interpreter lock to wait for, where a drive thread woken by
+each frame cost the loop its deadlines.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ class InProcessBus(VirtualBus):
 
     def serve_inline(self, answer: Callable[[], None] | None) -> None:
         """Have the frames waiting for this bus answered by ``answer()`` in the thread of
-        whoever next receives on the channel, before it reads its own frames (None: no
+        whoever next receives on the channel with none of its own frames waiting (None: no
         more). ``answer`` takes the frames off this bus (its ``recv``) and replies; a
         receiver never waits for a reply that is owed to it. No answer runs inside
         another: frames a reply sends to a second inline-served bus wait for the next

@@ -85,6 +85,7 @@ class SimulatedDrives:
         self.sync_clocked = False
         self._cpu: dict[int, float] = {}  # thread -> CPU s spent answering in it (inline)
         self._lock = threading.RLock()  # inline serving: the sender's thread and the ticks
+        self._answered = -math.inf  # clock of the last answer
         groups: dict[type[DriveEndpoint], list[DriveEndpoint]] = {}
         for endpoint in self.endpoints:
             groups.setdefault(type(endpoint), []).append(endpoint)
@@ -198,6 +199,7 @@ class SimulatedDrives:
         CPU it takes is counted against the thread it ran in (:meth:`cpu_in`)."""
         with self._lock:
             begin = time.thread_time()
+            self._answered = self.clock()
             self.network.poll(0.0)
             self._tick()
             thread = threading.get_ident()
@@ -224,7 +226,8 @@ class SimulatedDrives:
 
         ``inline``: the bus is an :class:`~drives.inprocess.InProcessBus` and every frame sent
         to it is answered at once in the sender's thread (:meth:`answer`); the thread only
-        keeps the heartbeats and takes frames from other buses, every ``tick`` s (20 ms:
+        keeps the heartbeats and takes frames from other buses, every ``tick`` s in which no
+        sender's frames were answered (20 ms:
         while a loop streams, its every cycle's frames already run the heartbeats
         and the faults due, and a thread waking at 500 Hz cost the loop a tenth of its CPU
         in contention for the interpreter lock). The drives then never wait for a thread
@@ -235,8 +238,12 @@ class SimulatedDrives:
             self.network.bus.serve_inline(self.answer)  # type: ignore[attr-defined]
 
             def serve_ticks() -> None:
+                # Only when no sender has had its frames answered for a tick: a streaming
+                # loop's every cycle does, and a tick's answer in this thread would then only
+                # contend with it for the interpreter lock (and delay its wake-up by as long).
                 while not stop.wait(tick):
-                    self.answer()
+                    if self.clock() - self._answered >= tick:
+                        self.answer()
 
             target: Callable[[], None] = serve_ticks
         else:

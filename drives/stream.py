@@ -2,13 +2,14 @@
 
 One thread, absolute deadlines t0 + k T (no drift), no catch-up bursts: a cycle that starts
 more than a period late skips to the cycle the clock is in, and every skipped cycle counts
-as missed. Between deadlines the loop reads and dispatches feedback frames
-(:meth:`Network.poll` with the time left as its timeout), so feedback decoding, the control
-law and the references all run in this thread without locks.
+as missed. Between deadlines the loop sleeps (:meth:`Network.idle`); what arrives meanwhile
+waits in the bus's queue, and each cycle starts by dispatching all of it in one
+:meth:`Network.poll`: one wake-up a cycle, however many frames came. Feedback decoding, the
+control law and the references all run in this thread without locks.
 
 Each cycle:
 
-1. take the latest feedback of every drive (joint side, SI);
+1. take the period's frames, then the latest feedback of every drive (joint side, SI);
 2. the supervisor judges it: drive fault or EMCY, lost heartbeat, feedback missing for more
    than ``stream.feedback_timeout_cycles``, a joint outside its position limits, a stepper
    that lost steps, a tracking error beyond ``stream.error_bound_multiple`` times the

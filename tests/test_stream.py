@@ -86,6 +86,31 @@ def test_the_embedded_drives_answer_in_the_loops_thread_and_their_cpu_is_counted
     assert scheduling == "SCHED_FIFO 50" or scheduling.startswith("normal (")
 
 
+def test_the_drives_tick_thread_keeps_out_of_the_way_while_a_sender_is_answered() -> None:
+    """The embedded drives' own thread only answers (heartbeats, frames of other buses)
+    after a tick with no answer in a sender's thread: while a loop's cycles are answered
+    it never takes the interpreter lock for a round of its own."""
+    from drives.session import embedded_bus
+
+    embedded = embedded_bus(robot("example_3a"))
+    drives = embedded.drives
+    try:
+        (ticks,) = [t for t in threading.enumerate() if t.name == "armdrive-sim-drives"]
+        assert ticks.ident is not None
+        time.sleep(0.05)
+        idle = drives.cpu_in(ticks.ident)
+        assert idle > 0.0  # nobody answering: the thread keeps the heartbeats
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:  # a sender's answers every 5 ms, a tick is 20 ms
+            drives.answer()
+            time.sleep(0.005)
+        assert drives.cpu_in(ticks.ident) == idle
+        time.sleep(0.1)  # answers stop: the ticks resume
+        assert drives.cpu_in(ticks.ident) > idle
+    finally:
+        embedded.close()
+
+
 @pytest.mark.parametrize("name", SIZED)
 def test_the_drives_physics_is_caught_up_before_the_first_cycle(name: str, tmp_path: Path) -> None:
     """Start-up (SDO, heartbeat waits, a garbage collection) leaves the drives unclocked for
