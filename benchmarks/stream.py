@@ -20,7 +20,8 @@ run's length), closed loop (computed torque, eq 6.3):
 Every loop runs at the scheduling armdrive's loop takes (SCHED_FIFO 50 where permitted).
 Figures: missed deadlines (%), period error (lateness of each cycle's start) p50/p99/max,
 host CPU per cycle (the loop's thread, and the whole process), and the highest rate held
-in-process without misses in 5 s (and the floor's, by the same rule).
+in-process without misses in 5 s (and the floor's, by the same rule, each rate run by both
+one after the other: a miss of the floor's is the host's, not the tool's).
 """
 
 from __future__ import annotations
@@ -282,17 +283,30 @@ def canopen_anchor(robot: Robot, bus: Any) -> dict[str, float]:
 RATES = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 4000.0)
 
 
-def highest_rate(seconds: float, run: Any = None) -> float:
-    """The highest rate (Hz) at which a short in-process run misses no deadline (``run``:
-    figures for a rate; armdrive's in-process loop by default)."""
-    run = run or (lambda rate: ours(stretched(seconds, rate)))
-    held = 0.0
+def highest_rates(seconds: float) -> tuple[float, float]:
+    """The highest rate (Hz) at which a short in-process run misses no deadline, and the
+    bare sleep loop's by the same rule, each rate run by both one after the other (so that
+    both meet the same host). Prints each rate's figures; returns (ours, the floor's)."""
+    held = {"ours": 0.0, "floor": 0.0}
+    failed = {"ours": False, "floor": False}
     for rate in RATES:
-        figures = run(rate)
-        if figures["missed"] > 0.0 or not figures["completed"]:
+        floor = bare_loop(seconds, rate)
+        figures = ours(stretched(seconds, rate))
+        print(
+            f"    {rate:6.0f} Hz: armdrive missed {figures['missed']:5.2f} % "
+            f"(p99 {figures['p99'] * 1e6:4.0f} us, max {figures['max'] * 1e6:5.0f} us, "
+            f"loop CPU {figures['cpu_loop'] * 1e6:4.0f} us"
+            f" + {figures['cpu_drives'] * 1e6:.0f} us sim drives)   the bare loop missed "
+            f"{floor['missed']:5.2f} % (max {floor['max'] * 1e6:5.0f} us)"
+        )
+        for name, result in (("ours", figures), ("floor", floor)):
+            if result["missed"] > 0.0 or not result.get("completed", 1.0):
+                failed[name] = True
+            elif not failed[name]:
+                held[name] = rate
+        if all(failed.values()):
             break
-        held = rate
-    return held
+    return held["ours"], held["floor"]
 
 
 def main() -> None:
@@ -327,9 +341,11 @@ def main() -> None:
         bus.shutdown()
     finally:
         relay.close()
+    print("  rates in-process, 5 s each, against the bare sleep loop at the same rate:")
+    held, floor = highest_rates(5.0)
     print(
-        f"  highest rate held in-process without a miss in 5 s: {highest_rate(5.0):g} Hz "
-        f"(the bare sleep loop: {highest_rate(5.0, lambda rate: bare_loop(5.0, rate)):g} Hz)"
+        f"  highest rate held in-process without a miss in 5 s: {held:g} Hz "
+        f"(the bare sleep loop: {floor:g} Hz)"
     )
 
 
