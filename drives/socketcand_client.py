@@ -34,6 +34,7 @@ import can
 # Longest run without a closing '>' kept for the next read: an element is under 60 bytes.
 _MAX_PARTIAL = 256
 _new_message = can.Message.__new__
+_QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 
 
 class SocketcandConnection:
@@ -46,6 +47,11 @@ class SocketcandConnection:
         self.waiting = waiting  # parsed frames not yet handed out (the client's own deque)
         self.partial = ""  # the start of an element the last read ended inside
         self.garbled = 0  # undecodable elements seen; the network counts them
+        # The client's tcp_tune: quick ACKs re-armed after every read and write, as it does
+        # (Linux clears TCP_QUICKACK once it has acted on it).
+        self.quick_ack = _QUICKACK is not None and bool(
+            getattr(bus, "_SocketCanDaemonBus__tcp_tune", False)
+        )
 
     @classmethod
     def of(cls, bus: can.BusABC) -> SocketcandConnection | None:
@@ -69,6 +75,8 @@ class SocketcandConnection:
     def write(self, text: str) -> None:
         """Write ``< send >`` elements (as :func:`drives.drive._socketcand_send` makes)."""
         self.sock.sendall(text.encode("ascii"))
+        if self.quick_ack:
+            self._rearm_quick_ack()
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """The next frame: one already parsed, else whatever arrives within ``timeout`` s
@@ -88,8 +96,14 @@ class SocketcandConnection:
             raise can.CanOperationError(f"socketcand connection: {exc}") from exc
         if not chunk:
             raise can.CanOperationError("socketcand server closed the connection")
+        if self.quick_ack:
+            self._rearm_quick_ack()
         self._parse(self.partial + chunk.decode("ascii", "replace"))
         return waiting.popleft() if waiting else None
+
+    def _rearm_quick_ack(self) -> None:
+        assert _QUICKACK is not None
+        self.sock.setsockopt(socket.IPPROTO_TCP, _QUICKACK, 1)
 
     def _parse(self, text: str) -> None:
         """Every complete element of ``text`` into :attr:`waiting`; keeps the incomplete
