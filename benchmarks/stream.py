@@ -18,7 +18,9 @@ run's length), closed loop (computed torque, eq 6.3):
    simulated drives through the relay.
 
 Every loop runs at the scheduling armdrive's loop takes (SCHED_FIFO 50 where permitted).
-Figures: missed deadlines (%), period error (lateness of each cycle's start) p50/p99/max,
+Figures: missed deadlines (%: a cycle that starts more than a period late, or finds no
+feedback newer than the last cycle's; for the canopen anchor too, by its PDOs' receive
+stamps), period error (lateness of each cycle's start) p50/p99/max,
 host CPU per cycle (the loop's thread, and the whole process), and the highest rate held
 in-process without misses in 5 s (and the floor's, by the same rule, each rate run by both
 one after the other: a miss of the floor's is the host's, not the tool's).
@@ -57,8 +59,11 @@ def stretched(seconds: float, rate: float = 1000.0) -> Robot:
 
 def describe(label: str, figures: dict[str, float]) -> None:
     drives = figures.get("cpu_drives", 0.0)
+    feedback = figures.get("missed_feedback")
     print(
-        f"  {label:<30} missed {figures['missed']:6.2f} %   period error p50 "
+        f"  {label:<30} missed {figures['missed']:6.2f} %"
+        + (f" ({feedback:.2f} % feedback late)" if feedback is not None else "")
+        + "   period error p50 "
         f"{figures['p50'] * 1e6:5.0f} us  p99 {figures['p99'] * 1e6:6.0f} us  max "
         f"{figures['max'] * 1e6:6.0f} us   CPU/cycle loop {figures['cpu_loop'] * 1e6:5.0f} us"
         + (f" (+{drives * 1e6:.0f} sim drives inline)" if drives else "")
@@ -90,12 +95,23 @@ def bare_loop(seconds: float, rate: float = 1000.0) -> dict[str, float]:
 
 
 def _figures(
-    lateness: np.ndarray, period: float, cpu_loop: float, cpu_process: float
+    lateness: np.ndarray,
+    period: float,
+    cpu_loop: float,
+    cpu_process: float,
+    stale: np.ndarray | None = None,
 ) -> dict[str, float]:
     """The benchmark's figures for a loop timed by hand: each cycle's lateness (s) and its
-    CPU per cycle."""
+    CPU per cycle; ``stale``: which cycles found no fresh feedback (missed, as armdrive's
+    loop counts them)."""
+    missed = lateness > period
+    figures = {}
+    if stale is not None:
+        missed |= stale
+        figures["missed_feedback"] = 100.0 * float(np.mean(stale))
     return {
-        "missed": 100.0 * float(np.mean(lateness > period)),
+        **figures,
+        "missed": 100.0 * float(np.mean(missed)),
         "p50": float(np.percentile(lateness, 50)),
         "p99": float(np.percentile(lateness, 99)),
         "max": float(lateness.max()),
@@ -122,6 +138,7 @@ def ours(robot: Robot, bus: Any = None, record: Path | None = None) -> dict[str,
         print(f"    (scheduling: {summary.scheduling})")
     return {
         "missed": 100.0 * summary.missed_deadlines / summary.planned_cycles,
+        "missed_feedback": 100.0 * summary.late_feedback / summary.planned_cycles,
         "p50": summary.lateness_p50,
         "p99": summary.lateness_p99,
         "max": summary.lateness_max,
@@ -239,6 +256,8 @@ def canopen_anchor(robot: Robot, bus: Any) -> dict[str, float]:
     period = 1.0 / trajectory.rate
     q, qd, qdd = trajectory.q.tolist(), trajectory.qd.tolist(), trajectory.qdd.tolist()
     late = []
+    stale = []  # cycles whose feedback had not come since the last (armdrive's rule)
+    seen = [None] * len(targets)
     from drives.timing import realtime
 
     with realtime(robot.spec.stream.realtime_priority):  # as armdrive's loop runs
@@ -251,6 +270,9 @@ def canopen_anchor(robot: Robot, bus: Any) -> dict[str, float]:
             if pause > 0:
                 time.sleep(pause)
             late.append(time.monotonic() - deadline)
+            stamps = [tpdo.timestamp for _, _, tpdo, _ in targets]
+            stale.append(k > 0 and any(a == b for a, b in zip(stamps, seen, strict=True)))
+            seen = stamps
             theta, omega = [], []
             for _, _, tpdo, joint in targets:
                 counts = tpdo[0].raw
@@ -277,7 +299,7 @@ def canopen_anchor(robot: Robot, bus: Any) -> dict[str, float]:
     for node in nodes:
         node.sdo["Controlword"].raw = 0x02
     network.disconnect()
-    return _figures(np.array(late), period, thread_cpu / cycles, cpu / cycles)
+    return _figures(np.array(late), period, thread_cpu / cycles, cpu / cycles, np.array(stale))
 
 
 RATES = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 4000.0)

@@ -226,11 +226,11 @@ class SimulatedDrives:
 
         ``inline``: the bus is an :class:`~drives.inprocess.InProcessBus` and every frame sent
         to it is answered at once in the sender's thread (:meth:`answer`); the thread only
-        keeps the heartbeats and takes frames from other buses, every ``tick`` s in which no
-        sender's frames were answered (20 ms:
-        while a loop streams, its every cycle's frames already run the heartbeats
-        and the faults due, and a thread waking at 500 Hz cost the loop a tenth of its CPU
-        in contention for the interpreter lock). The drives then never wait for a thread
+        keeps the heartbeats and takes frames from other buses, after every ``tick`` s in
+        which no sender's frames were answered (20 ms; while a loop streams, never: its every
+        cycle's frames already run the heartbeats and the faults due, and a thread waking at
+        500 Hz cost the loop a tenth of its CPU in contention for the interpreter lock).
+        The drives then never wait for a thread
         to be scheduled, or for the interpreter lock, to answer a SYNC. Not inline, the
         thread serves the bus (:meth:`serve`; ``tick`` is unused)."""
         stop = threading.Event()

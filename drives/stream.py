@@ -83,6 +83,7 @@ class StreamSummary:
     cycles: int = 0
     planned_cycles: int = 0
     missed_deadlines: int = 0
+    late_feedback: int = 0  # of the missed: cycles whose feedback was not in at their start
     max_error: list[float] = field(default_factory=list)
     bound: list[float] = field(default_factory=list)
     faults: list[Fault] = field(default_factory=list)
@@ -130,6 +131,7 @@ class StreamSummary:
                 "cpu_per_cycle": self.cpu_per_cycle,
                 "drives_cpu_per_cycle": self.drives_cpu_per_cycle,
                 "scheduling": self.scheduling,
+                "late_feedback_cycles": self.late_feedback,
             },
             "dropped_records": self.dropped_records,
         }
@@ -403,6 +405,8 @@ class StreamLoop:
             # period late (the first cycle's feedback came with start-up).
             if done - deadline > period or (feedback_late and cycles > 0):
                 summary.missed_deadlines += 1
+                if feedback_late and cycles > 0:
+                    summary.late_feedback += 1
             cycles += 1
             previous = k
             if self.recorder is not None:

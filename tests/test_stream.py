@@ -326,6 +326,10 @@ def test_missing_feedback_stops_the_run() -> None:
     cycles = bot.spec.stream.feedback_timeout_cycles
     cause = dropped[0] + (cycles + 2) / bot.spec.trajectory.rate
     assert_stopped_every_drive(bot, watch, cause)
+    # the cycles that ran without fresh feedback before the stop: missed, and said why
+    assert summary.late_feedback >= cycles
+    assert summary.missed_deadlines >= summary.late_feedback
+    assert summary.as_json()["timing"]["late_feedback_cycles"] == summary.late_feedback
 
 
 class _SlowStopRequest(threading.Event):
@@ -343,6 +347,7 @@ def test_cycles_that_start_late_still_take_the_feedback_waiting_for_them() -> No
     summary = run_stream(bot, stop_request=_SlowStopRequest())
     assert summary.faults == [], summary.faults
     assert summary.missed_deadlines > summary.planned_cycles // 4  # they were late
+    assert summary.late_feedback == 0  # but never for want of feedback
     assert summary.cycles > 100
 
 
