@@ -348,21 +348,35 @@ def main() -> None:
         "<= 100 us CPU per cycle, >= 2 kHz held in-process)"
     )
     sys.stdout.reconfigure(line_buffering=True)  # type: ignore[union-attr]
-    describe("bare sleep loop (the floor)", bare_loop(args.seconds))
-    describe("armdrive, in-process", ours(robot))
+    rows: dict[str, dict[str, float]] = {}
+
+    def row(label: str, figures: dict[str, float]) -> None:
+        rows[label] = figures
+        describe(label, figures)
+
+    row("bare sleep loop (the floor)", bare_loop(args.seconds))
+    row("armdrive, in-process", ours(robot))
     with tempfile.TemporaryDirectory() as directory:
         run = Path(directory) / "run.mcap"
-        describe("armdrive, in-process, recording", ours(robot, record=run))
+        row("armdrive, in-process, recording", ours(robot, record=run))
     relay = Relay(CONFIG, args.seconds)
     try:
         bus = relay.bus()
-        describe("armdrive, through the relay", ours(robot, bus))
+        row("armdrive, through the relay", ours(robot, bus))
         bus.shutdown()
         bus = relay.bus()
-        describe("canopen (anchor), relay", canopen_anchor(robot, bus))
+        row("canopen (anchor), relay", canopen_anchor(robot, bus))
         bus.shutdown()
     finally:
         relay.close()
+    anchor = rows["canopen (anchor), relay"]
+    print("  CPU per cycle against the anchor's (loop thread; whole process):")
+    for label, figures in rows.items():
+        if label.startswith("armdrive"):
+            print(
+                f"    {label:<33} {figures['cpu_loop'] / anchor['cpu_loop']:5.2f}x  "
+                f"{figures['cpu_process'] / anchor['cpu_process']:5.2f}x"
+            )
     print("  rates in-process, 5 s each, against the bare sleep loop at the same rate:")
     held, floor = highest_rates(5.0)
     print(
