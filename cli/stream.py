@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import signal
 import sys
@@ -147,9 +148,14 @@ def _report(summary: StreamSummary, json_output: bool) -> None:
     if json_output:
         emit_json(summary.as_json())
         return
-    for fault in summary.faults:
+    # A broken bus fails every stop command the same way: one line for the lot.
+    for reason, group in itertools.groupby(summary.faults, key=lambda fault: fault.reason):
+        faults = list(group)
+        fault = faults[0]
+        times = f", {len(faults)} times" if len(faults) > 1 else ""
         print(
-            f"stopped: {fault.reason} (cycle {fault.cycle}, t = {fault.t:.3f} s)", file=sys.stderr
+            f"stopped: {reason} (cycle {fault.cycle}, t = {fault.t:.3f} s{times})",
+            file=sys.stderr,
         )
     rows = [
         [

@@ -447,3 +447,26 @@ def test_a_cycle_record_goes_to_the_csv(tmp_path: Path) -> None:
     lines = record.read_text().splitlines()
     assert lines[0].startswith("cycle,t,start,lateness,compute,reference_shoulder")
     assert len(lines) - 1 == summary.cycles
+
+
+def test_a_broken_bus_is_one_line_not_one_per_stop_command(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """When the bus dies every drive's stop fails the same way: the report says so once."""
+    from cli.stream import _report
+    from drives.stream import Fault
+
+    summary = StreamSummary(robot="arm", mode="closed", rate=1000.0, joints=["a", "b"])
+    summary.max_error, summary.bound = [0.0, 0.0], [1.0, 1.0]
+    summary.faults = [
+        Fault(548, 0.548, "bus error on receive: socketcand server closed the connection"),
+        *[Fault(548, math.nan, "stopping: bus error on send: [Errno 32] Broken pipe")] * 3,
+    ]
+    _report(summary, json_output=False)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == [
+        "stopped: bus error on receive: socketcand server closed the connection "
+        "(cycle 548, t = 0.548 s)",
+        "stopped: stopping: bus error on send: [Errno 32] Broken pipe "
+        "(cycle 548, t = nan s, 3 times)",
+    ]
