@@ -1205,6 +1205,10 @@ class CompiledPlant:
         runs, n = plant.runs, plant.n_joints
         self.plant = plant
         self.last: object = None  # the state step() returned last: in the kernel's layout
+        # (imported here, not in step(): an import statement per step costs a microsecond)
+        from manipulator.plant import PlantState
+
+        self._state_type = PlantState
         self.body = np.ascontiguousarray(
             np.column_stack(
                 (body.m11_fixed, body.b, body.h, np.broadcast_to(body.m22, runs), body.g1, body.g2)
@@ -1299,8 +1303,7 @@ class CompiledPlant:
 
     def step(self, state: PlantState, command: FloatArray, dt: float) -> PlantState:
         """:meth:`Plant.step` (``command`` already ``(runs, n)``)."""
-        from manipulator.plant import PlantState
-
+        PlantState = self._state_type
         t = state.t
         substeps = self.plant.substeps
         table = self.table(t, t + (substeps - 1) * (dt / substeps))
