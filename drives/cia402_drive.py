@@ -810,7 +810,7 @@ class Cia402Endpoint(DriveEndpoint):
 
     def _send_tpdo(self, pdo: _Pdo, only_changed: bool = False) -> None:
         data = pdo.message.data
-        pdo.codec.pack_into(data, 0, *(entry.value for entry in pdo.entries))
+        pdo.codec.pack_into(data, 0, *[entry.value for entry in pdo.entries])
         if only_changed:
             if pdo.last_sent == data:
                 return

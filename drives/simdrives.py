@@ -137,14 +137,9 @@ class SimulatedDrives:
 
     def latch(self) -> None:
         """The references each drive acts on from now to the next boundary."""
-        self._held = np.array(
-            [
-                [
-                    joint.reference if joint.enabled and not joint.faulted else 0.0
-                    for joint in self.joints
-                ]
-            ]
-        )
+        held = self._held[0]  # in place: the plant copies what it is given
+        for i, joint in enumerate(self.joints):
+            held[i] = joint.reference if joint.enabled and not joint.faulted else 0.0
 
     def step(self) -> None:
         """One boundary of an unclocked protocol (ODrive): move, report, take hold."""
