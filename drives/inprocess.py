@@ -85,7 +85,7 @@ class InProcessBus(VirtualBus):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """python-can's virtual ``send``: a copy of ``msg`` to every other bus on the
-        channel, built slot by slot (a third of what ``can.Message(...)`` costs)."""
+        channel, built slot by slot (:func:`unchecked_message`)."""
         self._check_if_open()
         timestamp = msg.timestamp if self.preserve_timestamps else time.time()
         all_sent = True
@@ -93,25 +93,60 @@ class InProcessBus(VirtualBus):
         for bus_queue in self.channel:
             if bus_queue is self.queue and not self.receive_own_messages:
                 continue
-            copy = _new_message(can.Message)
-            copy.timestamp = timestamp
-            copy.arbitration_id = msg.arbitration_id
-            copy.is_extended_id = msg.is_extended_id
-            copy.is_remote_frame = msg.is_remote_frame
-            copy.is_error_frame = msg.is_error_frame
-            copy.channel = self.channel_id
-            copy.dlc = msg.dlc
-            copy.data = bytearray(data)
-            copy.is_fd = msg.is_fd
-            copy.is_rx = bus_queue is not self.queue
-            copy.bitrate_switch = msg.bitrate_switch
-            copy.error_state_indicator = msg.error_state_indicator
+            copy = unchecked_message(
+                timestamp=timestamp,
+                arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id,
+                is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame,
+                channel=self.channel_id,
+                dlc=msg.dlc,
+                data=bytearray(data),
+                is_fd=msg.is_fd,
+                is_rx=bus_queue is not self.queue,
+                bitrate_switch=msg.bitrate_switch,
+                error_state_indicator=msg.error_state_indicator,
+            )
             try:
                 bus_queue.put(copy, block=True, timeout=timeout)
             except queue.Full:
                 all_sent = False
         if not all_sent:
             raise can.CanOperationError("Could not send message to one or more recipients")
+
+
+def unchecked_message(
+    *,
+    timestamp: float,
+    arbitration_id: int,
+    is_extended_id: bool,
+    is_remote_frame: bool,
+    is_error_frame: bool,
+    channel: Any,
+    dlc: int,
+    data: bytearray,
+    is_fd: bool,
+    is_rx: bool,
+    bitrate_switch: bool,
+    error_state_indicator: bool,
+) -> can.Message:
+    """A :class:`can.Message` with every slot given, set slot by slot: a third of what
+    ``can.Message(...)`` costs with its argument handling and checks (the values must
+    already be what the checks would pass: ``data`` a bytearray, ``dlc`` its length)."""
+    message = _new_message(can.Message)
+    message.timestamp = timestamp
+    message.arbitration_id = arbitration_id
+    message.is_extended_id = is_extended_id
+    message.is_remote_frame = is_remote_frame
+    message.is_error_frame = is_error_frame
+    message.channel = channel
+    message.dlc = dlc
+    message.data = data
+    message.is_fd = is_fd
+    message.is_rx = is_rx
+    message.bitrate_switch = bitrate_switch
+    message.error_state_indicator = error_state_indicator
+    return message
 
 
 _new_message = can.Message.__new__

@@ -225,9 +225,9 @@ class SimulatedDrives:
         which no sender's frames were answered (20 ms; while a loop streams, never: its every
         cycle's frames already run the heartbeats and the faults due, and a thread waking at
         500 Hz cost the loop a tenth of its CPU in contention for the interpreter lock).
-        The drives then never wait for a thread
-        to be scheduled, or for the interpreter lock, to answer a SYNC. Not inline, the
-        thread serves the bus (:meth:`serve`; ``tick`` is unused)."""
+        The drives then never wait for a thread to be scheduled, or for the interpreter
+        lock, to answer a SYNC. Not inline, the thread serves the bus (:meth:`serve`;
+        ``tick`` is unused)."""
         stop = threading.Event()
         if inline:
             self.network.bus.serve_inline(self.answer)  # type: ignore[attr-defined]

@@ -31,9 +31,10 @@ from typing import Any
 
 import can
 
+from drives.inprocess import unchecked_message
+
 # Longest run without a closing '>' kept for the next read: an element is under 60 bytes.
 _MAX_PARTIAL = 256
-_new_message = can.Message.__new__
 _QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 
 
@@ -155,17 +156,17 @@ def _frame(words: list[str], channel: Any) -> can.Message | None:
         can_id &= 0x1FFFFFFF  # without the error flag, as python-can's client reads it
     if len(data) > 64 or can_id > (0x1FFFFFFF if extended else 0x7FF):
         return None
-    message = _new_message(can.Message)
-    message.timestamp = timestamp
-    message.arbitration_id = can_id
-    message.is_extended_id = extended
-    message.is_remote_frame = False
-    message.is_error_frame = error
-    message.channel = channel
-    message.dlc = len(data)
-    message.data = data
-    message.is_fd = False
-    message.is_rx = True
-    message.bitrate_switch = False
-    message.error_state_indicator = False
-    return message
+    return unchecked_message(
+        timestamp=timestamp,
+        arbitration_id=can_id,
+        is_extended_id=extended,
+        is_remote_frame=False,
+        is_error_frame=error,
+        channel=channel,
+        dlc=len(data),
+        data=data,
+        is_fd=False,
+        is_rx=True,
+        bitrate_switch=False,
+        error_state_indicator=False,
+    )

@@ -403,9 +403,10 @@ class StreamLoop:
             compute[k] = done - start
             # Missed: the command went out, or the feedback it answers arrived, more than a
             # period late (the first cycle's feedback came with start-up).
-            if done - deadline > period or (feedback_late and cycles > 0):
+            feedback_missed = feedback_late and cycles > 0
+            if feedback_missed or done - deadline > period:
                 summary.missed_deadlines += 1
-                if feedback_late and cycles > 0:
+                if feedback_missed:
                     summary.late_feedback += 1
             cycles += 1
             previous = k
