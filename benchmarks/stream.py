@@ -20,10 +20,13 @@ run's length), closed loop (computed torque, eq 6.3):
 Every loop runs at the scheduling armdrive's loop takes (SCHED_FIFO 50 where permitted).
 Figures: missed deadlines (%: a cycle that starts more than a period late, or finds no
 feedback newer than the last cycle's; for the canopen anchor too, by its PDOs' receive
-stamps), period error (lateness of each cycle's start) p50/p99/max,
-host CPU per cycle (the loop's thread, and the whole process), and the highest rate held
-in-process without misses in 5 s (and the floor's, by the same rule, each rate run by both
-one after the other: a miss of the floor's is the host's, not the tool's).
+stamps; for armdrive split by cause: late wake-ups, the host's, overruns and late
+feedback), period error (lateness of each cycle's start) p50/p99/max (armdrive's max is its
+longest wake-up delay before a skip, as the other loops, which catch up instead, measure
+theirs), host CPU per cycle (the loop's thread, and the whole process), and the highest rate
+held in-process without misses in 5 s (and without misses of armdrive's own making, and the
+floor's by the first rule, each rate run by both one after the other: a miss of the floor's
+is the host's, not the tool's).
 """
 
 from __future__ import annotations
@@ -59,16 +62,26 @@ def stretched(seconds: float, rate: float = 1000.0) -> Robot:
 
 def describe(label: str, figures: dict[str, float]) -> None:
     drives = figures.get("cpu_drives", 0.0)
-    feedback = figures.get("missed_feedback")
     print(
         f"  {label:<30} missed {figures['missed']:6.2f} %"
-        + (f" ({feedback:.2f} % feedback late)" if feedback is not None else "")
+        + _causes(figures)
         + "   period error p50 "
         f"{figures['p50'] * 1e6:5.0f} us  p99 {figures['p99'] * 1e6:6.0f} us  max "
         f"{figures['max'] * 1e6:6.0f} us   CPU/cycle loop {figures['cpu_loop'] * 1e6:5.0f} us"
         + (f" (+{drives * 1e6:.0f} sim drives inline)" if drives else "")
         + f"  process {figures['cpu_process'] * 1e6:5.0f} us"
     )
+
+
+def _causes(figures: dict[str, float]) -> str:
+    """The missed by cause, where known: e.g. ``(0.05 % late wake-ups, 0.01 % feedback late)``."""
+    causes = [
+        (figures.get("missed_wake"), "late wake-ups"),
+        (figures.get("missed_overrun"), "overruns"),
+        (figures.get("missed_feedback"), "feedback late"),
+    ]
+    known = [f"{share:.2f} % {name}" for share, name in causes if share is not None]
+    return f" ({', '.join(known)})" if known else ""
 
 
 def bare_loop(seconds: float, rate: float = 1000.0) -> dict[str, float]:
@@ -138,10 +151,14 @@ def ours(robot: Robot, bus: Any = None, record: Path | None = None) -> dict[str,
         print(f"    (scheduling: {summary.scheduling})")
     return {
         "missed": 100.0 * summary.missed_deadlines / summary.planned_cycles,
+        "missed_wake": 100.0 * summary.late_wakes / summary.planned_cycles,
+        "missed_overrun": 100.0 * summary.overruns / summary.planned_cycles,
         "missed_feedback": 100.0 * summary.late_feedback / summary.planned_cycles,
         "p50": summary.lateness_p50,
         "p99": summary.lateness_p99,
-        "max": summary.lateness_max,
+        # the worst wake-up before its skip: as the bare loop and the anchor (which catch
+        # up instead of skipping) measure their max
+        "max": summary.wake_delay_max,
         "cpu_loop": summary.cpu_per_cycle,
         "cpu_drives": summary.drives_cpu_per_cycle,
         "cpu_process": cpu / cycles,
@@ -305,30 +322,33 @@ def canopen_anchor(robot: Robot, bus: Any) -> dict[str, float]:
 RATES = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 4000.0)
 
 
-def highest_rates(seconds: float) -> tuple[float, float]:
-    """The highest rate (Hz) at which a short in-process run misses no deadline, and the
-    bare sleep loop's by the same rule, each rate run by both one after the other (so that
-    both meet the same host). Prints each rate's figures; returns (ours, the floor's)."""
-    held = {"ours": 0.0, "floor": 0.0}
-    failed = {"ours": False, "floor": False}
+def highest_rates(seconds: float) -> tuple[float, float, float]:
+    """The highest rate (Hz) at which a short in-process run misses no deadline; the same
+    counting only the misses of the loop's own making (overruns and late feedback, not the
+    host's late wake-ups); and the bare sleep loop's by the first rule. Each rate is run by
+    both loops one after the other (so that both meet the same host). Prints each rate's
+    figures; returns (ours, ours but for late wake-ups, the floor's)."""
+    held = {"ours": 0.0, "own": 0.0, "floor": 0.0}
+    failed = {"ours": False, "own": False, "floor": False}
     for rate in RATES:
         floor = bare_loop(seconds, rate)
         figures = ours(stretched(seconds, rate))
         print(
-            f"    {rate:6.0f} Hz: armdrive missed {figures['missed']:5.2f} % "
+            f"    {rate:6.0f} Hz: armdrive missed {figures['missed']:5.2f} %{_causes(figures)} "
             f"(p99 {figures['p99'] * 1e6:4.0f} us, max {figures['max'] * 1e6:5.0f} us, "
             f"loop CPU {figures['cpu_loop'] * 1e6:4.0f} us"
             f" + {figures['cpu_drives'] * 1e6:.0f} us sim drives)   the bare loop missed "
             f"{floor['missed']:5.2f} % (max {floor['max'] * 1e6:5.0f} us)"
         )
-        for name, result in (("ours", figures), ("floor", floor)):
+        own = {**figures, "missed": figures["missed"] - figures["missed_wake"]}
+        for name, result in (("ours", figures), ("own", own), ("floor", floor)):
             if result["missed"] > 0.0 or not result.get("completed", 1.0):
                 failed[name] = True
             elif not failed[name]:
                 held[name] = rate
         if all(failed.values()):
             break
-    return held["ours"], held["floor"]
+    return held["ours"], held["own"], held["floor"]
 
 
 def main() -> None:
@@ -378,10 +398,11 @@ def main() -> None:
                 f"{figures['cpu_process'] / anchor['cpu_process']:5.2f}x"
             )
     print("  rates in-process, 5 s each, against the bare sleep loop at the same rate:")
-    held, floor = highest_rates(5.0)
+    held, own, floor = highest_rates(5.0)
     print(
         f"  highest rate held in-process without a miss in 5 s: {held:g} Hz "
-        f"(the bare sleep loop: {floor:g} Hz)"
+        f"(the bare sleep loop: {floor:g} Hz); without a miss of the loop's own making "
+        f"(an overrun or late feedback; late wake-ups are the host's): {own:g} Hz"
     )
 
 

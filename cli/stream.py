@@ -168,12 +168,14 @@ def _report(summary: StreamSummary, json_output: bool) -> None:
     ]
     print_table(
         f"{summary.robot}: {summary.mode} loop, {summary.cycles}/{summary.planned_cycles} "
-        f"cycles at {summary.rate:g} Hz, {summary.missed_deadlines} missed deadlines",
+        f"cycles at {summary.rate:g} Hz, {summary.missed_deadlines} missed deadlines"
+        + _missed_causes(summary),
         ["joint", "max |error| (deg)", "bound (deg)", "within"],
         rows,
         caption=(
             f"lateness p50 {summary.lateness_p50 * 1e6:.0f} us, p99 "
-            f"{summary.lateness_p99 * 1e6:.0f} us; compute p50 "
+            f"{summary.lateness_p99 * 1e6:.0f} us, longest wake-up delay "
+            f"{summary.wake_delay_max * 1e6:.0f} us; compute p50 "
             f"{summary.compute_p50 * 1e6:.0f} us; loop CPU "
             f"{summary.cpu_per_cycle * 1e6:.0f} us/cycle"
             + (
@@ -185,6 +187,17 @@ def _report(summary: StreamSummary, json_output: bool) -> None:
     )
     if summary.record:
         print(f"recorded to {summary.record}")
+
+
+def _missed_causes(summary: StreamSummary) -> str:
+    """What the missed deadlines were lost to, e.g. ``(2 late wake-ups, 1 overrun)``."""
+    causes = [
+        (summary.late_wakes, "late wake-up", "late wake-ups"),
+        (summary.overruns, "overrun", "overruns"),
+        (summary.late_feedback, "late feedback", "late feedback"),
+    ]
+    named = [f"{count} {one if count == 1 else many}" for count, one, many in causes if count]
+    return f" ({', '.join(named)})" if named else ""
 
 
 def sim_drives(

@@ -83,7 +83,10 @@ class StreamSummary:
     cycles: int = 0
     planned_cycles: int = 0
     missed_deadlines: int = 0
-    late_feedback: int = 0  # of the missed: cycles whose feedback was not in at their start
+    # The missed, by cause (they add up to missed_deadlines):
+    late_wakes: int = 0  # lost while the loop slept: woken more than a period late (the host)
+    overruns: int = 0  # lost to the loop's own work running past a period
+    late_feedback: int = 0  # on time, but no feedback newer than the last cycle's at the start
     max_error: list[float] = field(default_factory=list)
     bound: list[float] = field(default_factory=list)
     faults: list[Fault] = field(default_factory=list)
@@ -94,6 +97,7 @@ class StreamSummary:
     lateness_p50: float = math.nan
     lateness_p99: float = math.nan
     lateness_max: float = math.nan
+    wake_delay_max: float = math.nan  # the longest wake-up past a deadline, before skipping
     compute_p50: float = math.nan
     compute_p99: float = math.nan
     cpu_per_cycle: float = math.nan  # the loop's own CPU, s per cycle
@@ -126,11 +130,14 @@ class StreamSummary:
                 "lateness_p50": self.lateness_p50,
                 "lateness_p99": self.lateness_p99,
                 "lateness_max": self.lateness_max,
+                "wake_delay_max": self.wake_delay_max,
                 "compute_p50": self.compute_p50,
                 "compute_p99": self.compute_p99,
                 "cpu_per_cycle": self.cpu_per_cycle,
                 "drives_cpu_per_cycle": self.drives_cpu_per_cycle,
                 "scheduling": self.scheduling,
+                "late_wake_cycles": self.late_wakes,
+                "overrun_cycles": self.overruns,
                 "late_feedback_cycles": self.late_feedback,
             },
             "dropped_records": self.dropped_records,
@@ -314,6 +321,7 @@ class StreamLoop:
         previous = 0  # the last cycle whose references went out
         last_acceleration = [0.0] * n
         cycles = 0
+        wake_delay_max = -math.inf
         while k < samples:
             deadline = t0 + k * period
             remaining = deadline - clock()
@@ -326,9 +334,15 @@ class StreamLoop:
                 self._fault(summary, k, str(exc))
                 break
             late = start - deadline
+            if late > wake_delay_max:
+                wake_delay_max = late
             if late > period:  # skip to the cycle the clock is in: no catch-up burst
                 skipped = min(int(late // period), samples - 1 - k)
                 summary.missed_deadlines += skipped
+                if remaining > 0:  # it slept through them: the host woke it late
+                    summary.late_wakes += skipped
+                else:  # the last cycle's work ran into them
+                    summary.overruns += skipped
                 k += skipped
                 deadline += skipped * period
                 late = start - deadline
@@ -403,11 +417,12 @@ class StreamLoop:
             compute[k] = done - start
             # Missed: the command went out, or the feedback it answers arrived, more than a
             # period late (the first cycle's feedback came with start-up).
-            feedback_missed = feedback_late and cycles > 0
-            if feedback_missed or done - deadline > period:
+            if done - deadline > period:
                 summary.missed_deadlines += 1
-                if feedback_missed:
-                    summary.late_feedback += 1
+                summary.overruns += 1
+            elif feedback_late and cycles > 0:
+                summary.missed_deadlines += 1
+                summary.late_feedback += 1
             cycles += 1
             previous = k
             if self.recorder is not None:
@@ -433,6 +448,8 @@ class StreamLoop:
                 break
         cpu = time.thread_time() - cpu_start
         guest = self.guest_cpu() - guest_start
+        if cycles:
+            summary.wake_delay_max = wake_delay_max
         if collecting:
             gc.enable()
         return cycles, cpu, guest

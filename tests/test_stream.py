@@ -4,6 +4,7 @@ modes, and every fault ending in a safe stop, checked on the frames actually sen
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import struct
 import threading
@@ -16,7 +17,7 @@ import can
 import pytest
 
 from drives.canopen_frames import rpdo_id
-from drives.drive import Direction
+from drives.drive import Direction, Network
 from drives.odrive_frames import AxisState, CommandId, arbitration_id
 from drives.session import EmbeddedBus, run_stream
 from drives.stream import StreamSummary
@@ -328,8 +329,17 @@ def test_missing_feedback_stops_the_run() -> None:
     assert_stopped_every_drive(bot, watch, cause)
     # the cycles that ran without fresh feedback before the stop: missed, and said why
     assert summary.late_feedback >= cycles
-    assert summary.missed_deadlines >= summary.late_feedback
+    assert_missed_add_up(summary)
     assert summary.as_json()["timing"]["late_feedback_cycles"] == summary.late_feedback
+
+
+def assert_missed_add_up(summary: StreamSummary) -> None:
+    """Every missed deadline has one cause, and the JSON says the same."""
+    causes = summary.late_wakes + summary.overruns + summary.late_feedback
+    assert causes == summary.missed_deadlines
+    timing = summary.as_json()["timing"]
+    assert timing["late_wake_cycles"] == summary.late_wakes
+    assert timing["overrun_cycles"] == summary.overruns
 
 
 class _SlowStopRequest(threading.Event):
@@ -349,6 +359,30 @@ def test_cycles_that_start_late_still_take_the_feedback_waiting_for_them() -> No
     assert summary.missed_deadlines > summary.planned_cycles // 4  # they were late
     assert summary.late_feedback == 0  # but never for want of feedback
     assert summary.cycles > 100
+    # the loop's own work ran past the period: overruns, not the host waking it late
+    assert summary.late_wakes == 0
+    assert_missed_add_up(summary)
+
+
+def test_a_late_wake_up_is_told_apart_from_an_overrun(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A loop woken 2.5 periods late once (a host that did not run it in time) skips two
+    cycles: lost to a late wake-up, and the longest wake-up delay says how late."""
+    bot = robot("example_3a")
+    period = 1.0 / bot.spec.trajectory.rate
+    idles = itertools.count()
+    sleep = Network.idle
+
+    def idle(self: Network, seconds: float) -> None:
+        sleep(self, seconds + (2.5 * period if next(idles) == 200 else 0.0))
+
+    monkeypatch.setattr(Network, "idle", idle)
+    summary = run_stream(bot)
+    assert summary.faults == [], summary.faults
+    assert summary.late_wakes >= 2
+    assert summary.wake_delay_max >= 2.5 * period
+    assert summary.lateness_max < period  # the cycles that ran: each within its period
+    assert summary.as_json()["timing"]["wake_delay_max"] == summary.wake_delay_max
+    assert_missed_add_up(summary)
 
 
 def test_an_odrive_axis_error_stops_the_run() -> None:
@@ -470,3 +504,19 @@ def test_a_broken_bus_is_one_line_not_one_per_stop_command(
         "stopped: stopping: bus error on send: [Errno 32] Broken pipe "
         "(cycle 548, t = nan s, 3 times)",
     ]
+
+
+def test_the_report_names_what_the_missed_deadlines_were_lost_to(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from cli.stream import _report
+
+    summary = StreamSummary(robot="arm", mode="closed", rate=1000.0, joints=["a"])
+    summary.max_error, summary.bound = [0.0], [1.0]
+    summary.cycles = summary.planned_cycles = 100
+    summary.missed_deadlines, summary.late_wakes, summary.overruns = 3, 2, 1
+    summary.wake_delay_max = 2.6e-3
+    _report(summary, json_output=False)
+    out = " ".join(capsys.readouterr().out.split())  # as the table wraps it, unwrapped
+    assert "3 missed deadlines (2 late wake-ups, 1 overrun)" in out
+    assert "longest wake-up delay 2600 us" in out
