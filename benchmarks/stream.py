@@ -379,16 +379,19 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as directory:
         run = Path(directory) / "run.mcap"
         row("armdrive, in-process, recording", ours(robot, record=run))
-    relay = Relay(CONFIG, args.seconds)
-    try:
-        bus = relay.bus()
-        row("armdrive, through the relay", ours(robot, bus))
-        bus.shutdown()
-        bus = relay.bus()
-        row("canopen (anchor), relay", canopen_anchor(robot, bus))
-        bus.shutdown()
-    finally:
-        relay.close()
+    # A relay and simulated drives of their own for each: both loops start from the arm at
+    # rest in the start pose (the drives keep the arm where the last run left it).
+    for label, loop in (
+        ("armdrive, through the relay", ours),
+        ("canopen (anchor), relay", canopen_anchor),
+    ):
+        relay = Relay(CONFIG, args.seconds)
+        try:
+            bus = relay.bus()
+            row(label, loop(robot, bus))
+            bus.shutdown()
+        finally:
+            relay.close()
     anchor = rows["canopen (anchor), relay"]
     print("  CPU per cycle against the anchor's (loop thread; whole process):")
     for label, figures in rows.items():
