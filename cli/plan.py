@@ -8,7 +8,6 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from cli.common import JsonOption, emit_json, handled, print_table
-from manipulator.schema import WaypointsTrajectorySpec
 
 if TYPE_CHECKING:
     from manipulator.schema import RobotSpec
@@ -71,6 +70,8 @@ def validate(config: ConfigArgument, json_output: JsonOption = False) -> None:
 
 
 def move_duration(spec: RobotSpec) -> float:
+    from manipulator.schema import WaypointsTrajectorySpec
+
     trajectory = spec.trajectory
     if isinstance(trajectory, WaypointsTrajectorySpec):
         return float(sum(trajectory.durations))
