@@ -85,7 +85,7 @@ class StreamSummary:
     missed_deadlines: int = 0
     # The missed, by cause (they add up to missed_deadlines):
     late_wakes: int = 0  # lost while the loop slept: woken more than a period late (the host)
-    overruns: int = 0  # lost to the loop's own work running past a period
+    overruns: int = 0  # lost to a cycle's work (or a preemption in it) running past a period
     late_feedback: int = 0  # on time, but no feedback newer than the last cycle's at the start
     max_error: list[float] = field(default_factory=list)
     bound: list[float] = field(default_factory=list)
@@ -416,7 +416,8 @@ class StreamLoop:
             done = clock()
             compute[k] = done - start
             # Missed: the command went out, or the feedback it answers arrived, more than a
-            # period late (the first cycle's feedback came with start-up).
+            # period late (the first cycle's feedback came with start-up); a cycle late both
+            # ways counts as an overrun.
             if done - deadline > period:
                 summary.missed_deadlines += 1
                 summary.overruns += 1
