@@ -89,3 +89,15 @@ def print_table(
     for row in rows:
         table.add_row(*row)
     Console().print(table)
+
+
+def missed_causes(late_wakes: int, overruns: int, late_feedback: int) -> str:
+    """What missed deadlines were lost to, for a summary's title: e.g. `` (2 late wake-ups,
+    1 overrun)``; empty when none was missed."""
+    causes = [
+        (late_wakes, "late wake-up", "late wake-ups"),
+        (overruns, "overrun", "overruns"),
+        (late_feedback, "late feedback", "late feedback"),
+    ]
+    named = [f"{count} {one if count == 1 else many}" for count, one, many in causes if count]
+    return f" ({', '.join(named)})" if named else ""

@@ -19,7 +19,14 @@ from cli.bus_options import (
     BusInterfaceOption,
     bus_options_from_cli,
 )
-from cli.common import CommandFailed, JsonOption, emit_json, handled, print_table
+from cli.common import (
+    CommandFailed,
+    JsonOption,
+    emit_json,
+    handled,
+    missed_causes,
+    print_table,
+)
 
 if TYPE_CHECKING:
     from drives.replay import Recording, ReplaySummary
@@ -219,6 +226,13 @@ def print_summary(summary: ReplaySummary) -> None:
     planned = f"/{summary.planned_cycles}" if summary.planned_cycles is not None else ""
     kind = "simulated" if summary.kind == "simulation" else f"{summary.mode or '?'} loop"
     missed = f"{summary.missed_deadlines} missed deadlines"
+    run_timing = (summary.recorded_summary or {}).get("timing", {})
+    if summary.missed_deadlines_source != "cycles" and "late_wake_cycles" in run_timing:
+        missed += missed_causes(
+            run_timing["late_wake_cycles"],
+            run_timing["overrun_cycles"],
+            run_timing["late_feedback_cycles"],
+        )
     if summary.missed_deadlines_source == "cycles":
         missed += " (counted from the cycles: the run's own count is not in the file)"
     rpm = 60.0 / (2.0 * math.pi)

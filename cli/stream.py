@@ -19,7 +19,14 @@ from cli.bus_options import (
     BusInterfaceOption,
     bus_options_from_cli,
 )
-from cli.common import CommandFailed, JsonOption, emit_json, handled, print_table
+from cli.common import (
+    CommandFailed,
+    JsonOption,
+    emit_json,
+    handled,
+    missed_causes,
+    print_table,
+)
 
 if TYPE_CHECKING:
     from drives.stream import StreamSummary
@@ -169,7 +176,7 @@ def _report(summary: StreamSummary, json_output: bool) -> None:
     print_table(
         f"{summary.robot}: {summary.mode} loop, {summary.cycles}/{summary.planned_cycles} "
         f"cycles at {summary.rate:g} Hz, {summary.missed_deadlines} missed deadlines"
-        + _missed_causes(summary),
+        + missed_causes(summary.late_wakes, summary.overruns, summary.late_feedback),
         ["joint", "max |error| (deg)", "bound (deg)", "within"],
         rows,
         caption=(
@@ -187,17 +194,6 @@ def _report(summary: StreamSummary, json_output: bool) -> None:
     )
     if summary.record:
         print(f"recorded to {summary.record}")
-
-
-def _missed_causes(summary: StreamSummary) -> str:
-    """What the missed deadlines were lost to, e.g. ``(2 late wake-ups, 1 overrun)``."""
-    causes = [
-        (summary.late_wakes, "late wake-up", "late wake-ups"),
-        (summary.overruns, "overrun", "overruns"),
-        (summary.late_feedback, "late feedback", "late feedback"),
-    ]
-    named = [f"{count} {one if count == 1 else many}" for count, one, many in causes if count]
-    return f" ({', '.join(named)})" if named else ""
 
 
 def sim_drives(

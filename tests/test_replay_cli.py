@@ -90,6 +90,18 @@ def test_table_of_a_faulted_run_exits_1(faulted: RecordedRun) -> None:
     )
 
 
+def test_the_table_names_what_the_runs_missed_deadlines_were_lost_to(
+    tmp_path: Path, example_robot: Robot, trajectory: Trajectory
+) -> None:
+    records = synthetic_cycles(example_robot, trajectory, count=50)
+    summary = synthetic_summary(example_robot, trajectory, records)
+    summary.missed_deadlines, summary.late_wakes, summary.late_feedback = 4, 3, 1
+    run = record_run(tmp_path / "late.mcap", example_robot, trajectory, records, (), summary)
+    result = runner.invoke(app, ["replay", str(run.path)])
+    out = " ".join(result.stdout.split())  # as the table wraps it, unwrapped
+    assert "4 missed deadlines (3 late wake-ups, 1 late feedback)" in out
+
+
 def test_a_cut_file_is_read_and_says_truncated(complete: RecordedRun, tmp_path: Path) -> None:
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(complete.path.read_bytes()[: complete.path.stat().st_size // 2])
