@@ -20,8 +20,8 @@ run's length), closed loop (computed torque, eq 6.3):
 Every loop runs at the scheduling armdrive's loop takes (SCHED_FIFO 50 where permitted).
 Figures: missed deadlines (%: a cycle that starts more than a period late, or finds no
 feedback newer than the last cycle's; for the canopen anchor too, by its PDOs' receive
-stamps; for armdrive split by cause: late wake-ups, the host's, overruns and late
-feedback), period error (lateness of each cycle's start) p50/p99/max (armdrive's max is its
+stamps; for armdrive split by cause: late wake-ups and preemptions, the host's, overruns
+and late feedback), period error (lateness of each cycle's start) p50/p99/max (armdrive's max is its
 longest wake-up delay before a skip, as the other loops, which catch up instead, measure
 theirs), host CPU per cycle (the loop's thread, and the whole process), and the highest rate
 held in-process without misses in 5 s (and without misses of armdrive's own making, and the
@@ -77,6 +77,7 @@ def _causes(figures: dict[str, float]) -> str:
     """The missed by cause, where known: e.g. ``(0.05 % late wake-ups, 0.01 % feedback late)``."""
     causes = [
         (figures.get("missed_wake"), "late wake-ups"),
+        (figures.get("missed_preempted"), "preempted"),
         (figures.get("missed_overrun"), "overruns"),
         (figures.get("missed_feedback"), "feedback late"),
     ]
@@ -152,6 +153,7 @@ def ours(robot: Robot, bus: Any = None, record: Path | None = None) -> dict[str,
     return {
         "missed": 100.0 * summary.missed_deadlines / summary.planned_cycles,
         "missed_wake": 100.0 * summary.late_wakes / summary.planned_cycles,
+        "missed_preempted": 100.0 * summary.preempted / summary.planned_cycles,
         "missed_overrun": 100.0 * summary.overruns / summary.planned_cycles,
         "missed_feedback": 100.0 * summary.late_feedback / summary.planned_cycles,
         "p50": summary.lateness_p50,
@@ -326,9 +328,9 @@ RATES = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 4000.0)
 def highest_rates(seconds: float) -> tuple[float, float, float]:
     """The highest rate (Hz) at which a short in-process run misses no deadline; the same
     counting only the misses of the loop's own making (overruns and late feedback, not the
-    host's late wake-ups); and the bare sleep loop's by the first rule. Each rate is run by
-    both loops one after the other (so that both meet the same host). Prints each rate's
-    figures; returns (ours, ours but for late wake-ups, the floor's)."""
+    host's late wake-ups and preemptions); and the bare sleep loop's by the first rule.
+    Each rate is run by both loops one after the other (so that both meet the same host).
+    Prints each rate's figures; returns (ours, ours but for the host's misses, the floor's)."""
     held = {"ours": 0.0, "own": 0.0, "floor": 0.0}
     failed = {"ours": False, "own": False, "floor": False}
     for rate in RATES:
@@ -341,10 +343,10 @@ def highest_rates(seconds: float) -> tuple[float, float, float]:
             f" + {figures['cpu_drives'] * 1e6:.0f} us sim drives)   the bare loop missed "
             f"{floor['missed']:5.2f} % (max {floor['max'] * 1e6:5.0f} us)"
         )
-        # skipped cycles are late wake-ups' too: the run only has to end without a fault
+        # the host's misses skip cycles too: the run only has to end without a fault
         own = {
             **figures,
-            "missed": figures["missed"] - figures["missed_wake"],
+            "missed": figures["missed"] - figures["missed_wake"] - figures["missed_preempted"],
             "completed": 1.0 - figures["faulted"],
         }
         for name, result in (("ours", figures), ("own", own), ("floor", floor)):
@@ -411,7 +413,8 @@ def main() -> None:
     print(
         f"  highest rate held in-process without a miss in 5 s: {held:g} Hz "
         f"(the bare sleep loop: {floor:g} Hz); without a miss of the loop's own making "
-        f"(an overrun or late feedback; late wake-ups are the host's): {own:g} Hz"
+        f"(an overrun or late feedback; late wake-ups and preemptions are the host's): "
+        f"{own:g} Hz"
     )
 
 

@@ -91,11 +91,12 @@ def print_table(
     Console().print(table)
 
 
-def missed_causes(late_wakes: int, overruns: int, late_feedback: int) -> str:
+def missed_causes(late_wakes: int, preempted: int, overruns: int, late_feedback: int) -> str:
     """What missed deadlines were lost to, for a summary's title: e.g. `` (2 late wake-ups,
     1 overrun)``; empty when none was missed."""
     causes = [
         (late_wakes, "late wake-up", "late wake-ups"),
+        (preempted, "preempted", "preempted"),
         (overruns, "overrun", "overruns"),
         (late_feedback, "late feedback", "late feedback"),
     ]

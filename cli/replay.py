@@ -230,6 +230,7 @@ def print_summary(summary: ReplaySummary) -> None:
     if summary.missed_deadlines_source != "cycles" and "late_wake_cycles" in run_timing:
         missed += missed_causes(
             run_timing["late_wake_cycles"],
+            run_timing.get("preempted_cycles", 0),
             run_timing["overrun_cycles"],
             run_timing["late_feedback_cycles"],
         )

@@ -176,7 +176,9 @@ def _report(summary: StreamSummary, json_output: bool) -> None:
     print_table(
         f"{summary.robot}: {summary.mode} loop, {summary.cycles}/{summary.planned_cycles} "
         f"cycles at {summary.rate:g} Hz, {summary.missed_deadlines} missed deadlines"
-        + missed_causes(summary.late_wakes, summary.overruns, summary.late_feedback),
+        + missed_causes(
+            summary.late_wakes, summary.preempted, summary.overruns, summary.late_feedback
+        ),
         ["joint", "max |error| (deg)", "bound (deg)", "within"],
         rows,
         caption=(

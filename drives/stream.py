@@ -85,7 +85,8 @@ class StreamSummary:
     missed_deadlines: int = 0
     # The missed, by cause (they add up to missed_deadlines):
     late_wakes: int = 0  # lost while the loop slept: woken more than a period late (the host)
-    overruns: int = 0  # lost to a cycle's work (or a preemption in it) running past a period
+    preempted: int = 0  # lost while it worked, its thread off the CPU most of that time
+    overruns: int = 0  # lost to the cycle's own work (on the CPU) running past a period
     late_feedback: int = 0  # on time, but no feedback newer than the last cycle's at the start
     max_error: list[float] = field(default_factory=list)
     bound: list[float] = field(default_factory=list)
@@ -137,6 +138,7 @@ class StreamSummary:
                 "drives_cpu_per_cycle": self.drives_cpu_per_cycle,
                 "scheduling": self.scheduling,
                 "late_wake_cycles": self.late_wakes,
+                "preempted_cycles": self.preempted,
                 "overrun_cycles": self.overruns,
                 "late_feedback_cycles": self.late_feedback,
             },
@@ -322,12 +324,15 @@ class StreamLoop:
         last_acceleration = [0.0] * n
         cycles = 0
         wake_delay_max = -math.inf
+        thread_cpu = time.thread_time
+        last_start, last_cpu = clock(), thread_cpu()
         while k < samples:
             deadline = t0 + k * period
             remaining = deadline - clock()
             if remaining > 0:
                 network.idle(remaining)
             start = clock()
+            cpu = thread_cpu()  # to tell a preemption from the loop's own work
             try:
                 network.poll(0.0)  # the period's frames: feedback, heartbeats, EMCY
             except DriveError as exc:
@@ -341,7 +346,9 @@ class StreamLoop:
                 summary.missed_deadlines += skipped
                 if remaining > 0:  # it slept through them: the host woke it late
                     summary.late_wakes += skipped
-                else:  # the last cycle's work ran into them
+                elif cpu - last_cpu < 0.5 * (start - last_start):  # the last cycle's work
+                    summary.preempted += skipped  # ran into them, its thread mostly off the CPU
+                else:  # or on it: the work itself
                     summary.overruns += skipped
                 k += skipped
                 deadline += skipped * period
@@ -417,15 +424,19 @@ class StreamLoop:
             compute[k] = done - start
             # Missed: the command went out, or the feedback it answers arrived, more than a
             # period late (the first cycle's feedback came with start-up); a cycle late both
-            # ways counts as an overrun.
+            # ways counts by its lateness.
             if done - deadline > period:
                 summary.missed_deadlines += 1
-                summary.overruns += 1
+                if thread_cpu() - cpu < 0.5 * (done - start):  # mostly off the CPU
+                    summary.preempted += 1
+                else:
+                    summary.overruns += 1
             elif feedback_late and cycles > 0:
                 summary.missed_deadlines += 1
                 summary.late_feedback += 1
             cycles += 1
             previous = k
+            last_start, last_cpu = start, cpu
             if self.recorder is not None:
                 self.recorder.put(
                     CycleRecord(

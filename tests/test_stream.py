@@ -335,15 +335,28 @@ def test_missing_feedback_stops_the_run() -> None:
 
 def assert_missed_add_up(summary: StreamSummary) -> None:
     """Every missed deadline has one cause, and the JSON says the same."""
-    causes = summary.late_wakes + summary.overruns + summary.late_feedback
+    causes = summary.late_wakes + summary.preempted + summary.overruns + summary.late_feedback
     assert causes == summary.missed_deadlines
     timing = summary.as_json()["timing"]
     assert timing["late_wake_cycles"] == summary.late_wakes
+    assert timing["preempted_cycles"] == summary.preempted
     assert timing["overrun_cycles"] == summary.overruns
 
 
 class _SlowStopRequest(threading.Event):
-    """A stop request whose check takes longer than a period: every cycle starts late."""
+    """A stop request whose check takes longer than a period, on the CPU: every cycle's
+    work runs late."""
+
+    def is_set(self) -> bool:
+        until = time.thread_time() + 1.2e-3
+        while time.thread_time() < until:
+            pass
+        return super().is_set()
+
+
+class _BlockingStopRequest(threading.Event):
+    """A stop request whose check blocks (off the CPU) for longer than a period: the loop's
+    thread is held up as when the host takes its CPU in the middle of its work."""
 
     def is_set(self) -> bool:
         time.sleep(1.2e-3)
@@ -359,8 +372,20 @@ def test_cycles_that_start_late_still_take_the_feedback_waiting_for_them() -> No
     assert summary.missed_deadlines > summary.planned_cycles // 4  # they were late
     assert summary.late_feedback == 0  # but never for want of feedback
     assert summary.cycles > 100
-    # the loop's own work ran past the period: overruns, not the host waking it late
+    # the loop's own work ran past the period: overruns, not the host waking it late (a CPU
+    # kept busy is still taken now and then by the host, and those cycles are preempted)
+    assert summary.overruns > summary.planned_cycles // 4
     assert summary.late_wakes == 0
+    assert summary.preempted < summary.overruns // 4
+    assert_missed_add_up(summary)
+
+
+def test_a_cycle_held_up_off_the_cpu_is_preempted_not_an_overrun() -> None:
+    bot = robot("dc_arm", error_bound_multiple=1000)
+    summary = run_stream(bot, stop_request=_BlockingStopRequest())
+    assert summary.faults == [], summary.faults
+    assert summary.preempted > summary.planned_cycles // 4
+    assert summary.late_wakes == summary.overruns == 0
     assert_missed_add_up(summary)
 
 
