@@ -84,9 +84,13 @@ class StreamSummary:
     planned_cycles: int = 0
     missed_deadlines: int = 0
     # The missed, by cause (they add up to missed_deadlines):
-    late_wakes: int = 0  # lost while the loop slept: woken more than a period late (the host)
-    preempted: int = 0  # lost while it worked, its thread off the CPU most of that time
-    overruns: int = 0  # lost to the cycle's own work (on the CPU) running past a period
+    # overruns: a cycle whose own CPU time (the thread's CPU clock) exceeds the period, and
+    # what it makes late; such a loop cannot keep the rate however the host behaves. Any
+    # other cycle lost while working was held up by the host: with the thread woken late
+    # (late_wakes, which also counts cycles lost while the loop slept) or off the CPU.
+    late_wakes: int = 0
+    preempted: int = 0
+    overruns: int = 0
     late_feedback: int = 0  # on time, but no feedback newer than the last cycle's at the start
     max_error: list[float] = field(default_factory=list)
     bound: list[float] = field(default_factory=list)
@@ -325,7 +329,7 @@ class StreamLoop:
         cycles = 0
         wake_delay_max = -math.inf
         thread_cpu = time.thread_time
-        last_start, last_cpu = clock(), thread_cpu()
+        last_cpu = thread_cpu()  # at the last cycle's start
         while k < samples:
             deadline = t0 + k * period
             remaining = deadline - clock()
@@ -346,10 +350,10 @@ class StreamLoop:
                 summary.missed_deadlines += skipped
                 if remaining > 0:  # it slept through them: the host woke it late
                     summary.late_wakes += skipped
-                elif cpu - last_cpu < 0.5 * (start - last_start):  # the last cycle's work
-                    summary.preempted += skipped  # ran into them, its thread mostly off the CPU
-                else:  # or on it: the work itself
+                elif cpu - last_cpu > period:  # the last cycle's own work ran into them
                     summary.overruns += skipped
+                else:  # it fit a period: what held it up was its thread off the CPU
+                    summary.preempted += skipped
                 k += skipped
                 deadline += skipped * period
                 late = start - deadline
@@ -427,16 +431,19 @@ class StreamLoop:
             # ways counts by its lateness.
             if done - deadline > period:
                 summary.missed_deadlines += 1
-                if thread_cpu() - cpu < 0.5 * (done - start):  # mostly off the CPU
-                    summary.preempted += 1
+                work = thread_cpu() - cpu
+                if work > period or (remaining <= 0 and cpu - last_cpu > period):
+                    summary.overruns += 1  # its work, or the last cycle's, longer than a period
+                elif remaining > 0 and (done - start) - work < late:
+                    summary.late_wakes += 1  # it woke late, if less than a period
                 else:
-                    summary.overruns += 1
+                    summary.preempted += 1
             elif feedback_late and cycles > 0:
                 summary.missed_deadlines += 1
                 summary.late_feedback += 1
             cycles += 1
             previous = k
-            last_start, last_cpu = start, cpu
+            last_cpu = cpu
             if self.recorder is not None:
                 self.recorder.put(
                     CycleRecord(

@@ -389,22 +389,31 @@ def test_a_cycle_held_up_off_the_cpu_is_preempted_not_an_overrun() -> None:
     assert_missed_add_up(summary)
 
 
-def test_a_late_wake_up_is_told_apart_from_an_overrun(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A loop woken 2.5 periods late once (a host that did not run it in time) skips two
-    cycles: lost to a late wake-up, and the longest wake-up delay says how late."""
+@pytest.mark.parametrize(
+    ("delay", "lost"),
+    [(2.5, 2), (0.95, 1)],
+    ids=["skips-two-cycles", "sends-late"],
+)
+def test_a_late_wake_up_is_told_apart_from_an_overrun(
+    monkeypatch: pytest.MonkeyPatch, delay: float, lost: int
+) -> None:
+    """A loop woken ``delay`` periods late once (a host that did not run it in time): 2.5
+    skips two cycles, 0.95 gets its frames out more than a period late; either is lost to a
+    late wake-up, and the longest wake-up delay says how late."""
     bot = robot("example_3a")
     period = 1.0 / bot.spec.trajectory.rate
     idles = itertools.count()
     sleep = Network.idle
 
     def idle(self: Network, seconds: float) -> None:
-        sleep(self, seconds + (2.5 * period if next(idles) == 200 else 0.0))
+        sleep(self, seconds + (delay * period if next(idles) == 200 else 0.0))
 
     monkeypatch.setattr(Network, "idle", idle)
     summary = run_stream(bot)
     assert summary.faults == [], summary.faults
-    assert summary.late_wakes >= 2
-    assert summary.wake_delay_max >= 2.5 * period
+    assert summary.late_wakes >= lost
+    assert summary.overruns == 0  # no cycle's own work comes near a period
+    assert summary.wake_delay_max >= delay * period
     assert summary.lateness_max < period  # the cycles that ran: each within its period
     assert summary.as_json()["timing"]["wake_delay_max"] == summary.wake_delay_max
     assert_missed_add_up(summary)
