@@ -74,7 +74,7 @@ class InProcessBus(VirtualBus):
         own = self.queue  # this bus is its only reader: a frame counted is a frame got
         if own.qsize():
             return own.get_nowait()
-        if _served and not getattr(_answering, "active", False):
+        if self.answers_inline():
             _answer_waiting(self)
         if timeout == 0:
             return own.get_nowait() if own.qsize() else None

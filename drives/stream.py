@@ -329,14 +329,14 @@ class StreamLoop:
         cycles = 0
         wake_delay_max = -math.inf
         thread_cpu = time.thread_time
-        last_cpu = thread_cpu()  # at the last cycle's start
+        last_start_cpu = thread_cpu()  # the thread's CPU clock at the last cycle's start
         while k < samples:
             deadline = t0 + k * period
             remaining = deadline - clock()
             if remaining > 0:
                 network.idle(remaining)
             start = clock()
-            cpu = thread_cpu()  # to tell a preemption from the loop's own work
+            start_cpu = thread_cpu()  # to tell a preemption from the loop's own work
             try:
                 network.poll(0.0)  # the period's frames: feedback, heartbeats, EMCY
             except DriveError as exc:
@@ -350,7 +350,7 @@ class StreamLoop:
                 summary.missed_deadlines += skipped
                 if remaining > 0:  # it slept through them: the host woke it late
                     summary.late_wakes += skipped
-                elif cpu - last_cpu > period:  # the last cycle's own work ran into them
+                elif start_cpu - last_start_cpu > period:  # the last cycle's work ran into them
                     summary.overruns += skipped
                 else:  # it fit a period: what held it up was its thread off the CPU
                     summary.preempted += skipped
@@ -431,8 +431,8 @@ class StreamLoop:
             # ways counts by its lateness.
             if done - deadline > period:
                 summary.missed_deadlines += 1
-                work = thread_cpu() - cpu
-                if work > period or (remaining <= 0 and cpu - last_cpu > period):
+                work = thread_cpu() - start_cpu
+                if work > period or (remaining <= 0 and start_cpu - last_start_cpu > period):
                     summary.overruns += 1  # its work, or the last cycle's, longer than a period
                 elif remaining > 0 and (done - start) - work < late:
                     summary.late_wakes += 1  # it woke late, if less than a period
@@ -443,7 +443,7 @@ class StreamLoop:
                 summary.late_feedback += 1
             cycles += 1
             previous = k
-            last_cpu = cpu
+            last_start_cpu = start_cpu
             if self.recorder is not None:
                 self.recorder.put(
                     CycleRecord(
