@@ -5,7 +5,9 @@ Run: python benchmarks/stream.py [--seconds 30]
 Side by side, in one run, two joints (configs/example_3a.yaml, its move stretched to the
 run's length), closed loop (computed torque, eq 6.3):
 
-0. the floor: a bare Python loop that sleeps to each deadline and does nothing else;
+0. the floor: a bare Python loop that sleeps to each deadline and does nothing else; and
+   the host's price of sleeping: the loop's control law timed back to back, right after a
+   1 ms sleep and after 1 ms of spinning (:func:`cold_start`);
 1. armdrive in-process: the embedded default (simulated drives on the in-process virtual
    bus, answering inline in the loop's thread; their CPU is shown apart), without and with
    the recording `armdrive stream` makes by default (MCAP, its writer process; the
@@ -106,6 +108,50 @@ def bare_loop(seconds: float, rate: float = 1000.0) -> dict[str, float]:
             late[k] = time.monotonic() - deadline
         cpu = time.thread_time() - cpu
     return {**_figures(late, period, cpu / cycles, cpu / cycles), "completed": 1.0}
+
+
+def cold_start(robot: Robot, samples: int = 2000) -> dict[str, float]:
+    """The host's price of sleeping: one cycle's control law of the loop (eq 6.3 and the
+    motor references, as Python floats) timed back to back, right after each 1 ms sleep,
+    and after each 1 ms of spinning instead, at the loop's scheduling. On a virtual machine
+    whose idle core leaves the guest, each sleep costs the next few microseconds of Python
+    a multiple of their time (caches and branch predictors no longer hold the loop's code),
+    and so every loop here pays that multiple on its work. Returns each median, s."""
+    from drives.timing import realtime, tighten_timer_slack
+    from manipulator.control import MotorReferences, ScalarDynamics, commanded_acceleration
+
+    dynamics = ScalarDynamics(robot.arm.parameters)
+    references = MotorReferences(robot.joints)
+    kp, kv = [400.0, 400.0], [40.0, 40.0]
+
+    def law() -> float:
+        theta, omega = [0.4, 0.3], [0.1, 0.1]
+        acceleration = commanded_acceleration(
+            [0.1, 0.2], [0.3, 0.1], [0.5, 0.2], omega, theta, kp, kv
+        )
+        torque = dynamics.inverse_dynamics(theta, omega, acceleration)
+        return references.motor_torque(0, torque[0], 0.1, acceleration[0]) + (
+            references.motor_torque(1, torque[1], 0.1, acceleration[1])
+        )
+
+    clock = time.perf_counter
+    medians = {}
+    tighten_timer_slack()
+    with realtime(50):
+        for wait in ("back_to_back", "after_sleep", "after_spin"):
+            took = np.empty(samples)
+            for k in range(samples):
+                if wait == "after_sleep":
+                    time.sleep(1e-3)
+                elif wait == "after_spin":
+                    until = clock() + 1e-3
+                    while clock() < until:
+                        pass
+                begin = clock()
+                law()
+                took[k] = clock() - begin
+            medians[wait] = float(np.median(took))
+    return medians
 
 
 def _figures(
@@ -383,6 +429,15 @@ def main() -> None:
         describe(label, figures)
 
     row("bare sleep loop (the floor)", bare_loop(args.seconds))
+    cold = cold_start(robot)
+    print(
+        "  the host's price of sleeping: the loop's control law takes "
+        f"{cold['back_to_back'] * 1e6:.1f} us back to back, "
+        f"{cold['after_sleep'] * 1e6:.1f} us right after a 1 ms sleep "
+        f"({cold['after_sleep'] / cold['back_to_back']:.1f}x), "
+        f"{cold['after_spin'] * 1e6:.1f} us after 1 ms of spinning "
+        f"({cold['after_spin'] / cold['back_to_back']:.1f}x)"
+    )
     row("armdrive, in-process", ours(robot))
     with tempfile.TemporaryDirectory() as directory:
         run = Path(directory) / "run.mcap"

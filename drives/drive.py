@@ -36,6 +36,7 @@ from manipulator.errors import ArmdriveError
 if TYPE_CHECKING:
     import can
 
+    from drives.socketcand_client import SocketcandConnection
     from manipulator.schema import JointSpec, StreamSpec
 
 log = logging.getLogger(__name__)
@@ -89,7 +90,7 @@ class Network:
         self._write_raw = (
             self._connection.write if self._connection is not None else _socketcand_writer(bus)
         )
-        self._recv = self._connection.recv if self._connection is not None else bus.recv
+        self._recv = bus.recv  # where there is no connection to read
         self._answers_inline: Callable[[], bool] | None = getattr(bus, "answers_inline", None)
         import can
 
@@ -172,6 +173,9 @@ class Network:
         Returns the number of frames dispatched. The first frame is waited for up to
         ``timeout``; after it, only frames already waiting are taken.
         """
+        connection = self._connection
+        if connection is not None:  # one read of the socket, then every frame it held
+            return self._poll_connection(connection, timeout)
         count = 0
         wait = timeout
         recv = self._recv
@@ -185,8 +189,21 @@ class Network:
             self.dispatch(message)
             count += 1
             wait = 0.0
-        connection = self._connection
-        if connection is not None and connection.garbled:
+        return count
+
+    def _poll_connection(self, connection: SocketcandConnection, timeout: float) -> int:
+        """:meth:`poll` on python-can's socketcand connection, read directly."""
+        waiting = connection.waiting
+        if not waiting:
+            try:
+                connection.read(timeout)
+            except self._errors as exc:
+                raise self._bus_error("receive", exc) from None
+        count = 0
+        while waiting:  # a callback may poll in turn: it takes its frames from the same deque
+            self.dispatch(waiting.popleft())
+            count += 1
+        if connection.garbled:
             garbled, connection.garbled = connection.garbled, 0
             self._undecodable(garbled, "an element of the socketcand stream that is no frame")
         return count

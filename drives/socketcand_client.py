@@ -35,6 +35,7 @@ from drives.inprocess import unchecked_message
 
 # Longest run without a closing '>' kept for the next read: an element is under 60 bytes.
 _MAX_PARTIAL = 256
+_READ_SIZE = 65536  # bytes a read takes at most: over a thousand frames
 _QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 
 
@@ -83,24 +84,34 @@ class SocketcandConnection:
         """The next frame: one already parsed, else whatever arrives within ``timeout`` s
         (0: only what is waiting; None: wait for it)."""
         waiting = self.waiting
-        if waiting:
-            return waiting.popleft()
+        if not waiting:
+            self.read(timeout)
+        return waiting.popleft() if waiting else None
+
+    def read(self, timeout: float | None = 0.0) -> None:
+        """Parse into :attr:`waiting` what arrives within ``timeout`` s (0: what is waiting
+        now; None: wait for it): one ``recv`` of the socket, or as many as it takes to
+        empty a receive buffer fuller than one read holds. :meth:`Network.poll` takes a
+        period's frames so, where a ``recv`` per frame would end in one more system call
+        that finds nothing (a tenth of a cycle's CPU on the relay)."""
         if timeout != 0:
             ready, _, _ = select.select([self.sock], [], [], timeout)
             if not ready:
-                return None
-        try:
-            chunk = self.sock.recv(65536, socket.MSG_DONTWAIT)
-        except BlockingIOError:
-            return None
-        except OSError as exc:
-            raise can.CanOperationError(f"socketcand connection: {exc}") from exc
-        if not chunk:
-            raise can.CanOperationError("socketcand server closed the connection")
-        if self.quick_ack:
-            self._rearm_quick_ack()
-        self._parse(self.partial + chunk.decode("ascii", "replace"))
-        return waiting.popleft() if waiting else None
+                return
+        while True:
+            try:
+                chunk = self.sock.recv(_READ_SIZE, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                return
+            except OSError as exc:
+                raise can.CanOperationError(f"socketcand connection: {exc}") from exc
+            if not chunk:
+                raise can.CanOperationError("socketcand server closed the connection")
+            if self.quick_ack:
+                self._rearm_quick_ack()
+            self._parse(self.partial + chunk.decode("ascii", "replace"))
+            if len(chunk) < _READ_SIZE:  # the buffer is empty: what comes now is next poll's
+                return
 
     def _rearm_quick_ack(self) -> None:
         assert _QUICKACK is not None

@@ -155,7 +155,6 @@ def test_a_closed_connection_is_an_error_not_silence(wire: Wire) -> None:
 def test_the_network_counts_the_garbage_and_stops_on_a_closed_connection(wire: Wire) -> None:
     network = Network(can.Bus(interface="virtual", channel="socketcand-client-test"))
     network._connection = wire.connection
-    network._recv = wire.connection.recv
     heard: list[can.Message] = []
     network.subscribe(0x181, heard.append)
     wire.send(b"< nonsense > " + element(0x181, b"\x05", False))
@@ -171,7 +170,58 @@ def test_the_network_counts_the_garbage_and_stops_on_a_closed_connection(wire: W
 def test_a_socketcand_bus_is_read_through_its_connection(relay_bus: can.BusABC) -> None:
     network = Network(relay_bus)
     assert network._connection is not None
-    assert network._recv == network._connection.recv
+    assert network._connection.sock is relay_bus._SocketCanDaemonBus__socket  # type: ignore[attr-defined]
+
+
+class CountingSocket:
+    """A socket whose ``recv`` calls are counted."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.reads = 0
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def recv(self, size: int, flags: int = 0) -> bytes:
+        self.reads += 1
+        return self.sock.recv(size, flags)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def test_a_poll_reads_the_socket_once_for_every_frame_waiting(wire: Wire) -> None:
+    network = Network(can.Bus(interface="virtual", channel="socketcand-client-reads"))
+    network._connection = wire.connection
+    counting = CountingSocket(wire.connection.sock)
+    wire.connection.sock = counting  # type: ignore[assignment]
+    heard: list[int] = []
+    network.subscribe(0x181, lambda m: heard.append(m.data[0]))
+    wire.send(b"".join(element(0x181, bytes([i]), False) for i in range(3)))
+    assert network.poll(1.0) == 3
+    assert heard == [0, 1, 2]
+    assert counting.reads == 1  # not a fourth read to find the socket empty
+    assert network.poll(0.0) == 0  # the next poll reads again, and finds nothing
+    assert counting.reads == 2
+    network.bus.shutdown()
+
+
+def test_a_poll_empties_a_receive_buffer_fuller_than_one_read(wire: Wire) -> None:
+    from drives.socketcand_client import _READ_SIZE
+
+    network = Network(can.Bus(interface="virtual", channel="socketcand-client-backlog"))
+    network._connection = wire.connection
+    heard: list[int] = []
+    network.subscribe(0x181, lambda m: heard.append(int.from_bytes(m.data, "little")))
+    one = element(0x181, bytes(2), False)
+    count = 2 * _READ_SIZE // len(one) + 7  # more than two reads' worth, cut mid-element
+    wire.server.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 8 * _READ_SIZE)
+    wire.send(b"".join(element(0x181, i.to_bytes(2, "little"), False) for i in range(count)))
+    assert network.poll(0.0) == count  # one poll: every frame that was waiting
+    assert heard == list(range(count))
+    assert network.undecodable == 0 and wire.connection.partial == ""
+    network.bus.shutdown()
 
 
 @pytest.fixture
