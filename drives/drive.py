@@ -374,7 +374,7 @@ class Drive(ABC):
             "current": self.limits.current,
             "velocity": self.limits.velocity,
         }[self.reference_kind]
-        self._heartbeat_timeout = joint.drive.heartbeat_timeout
+        self.heartbeat_timeout = joint.drive.heartbeat_timeout  # s
         self.feedback = Feedback()
         self.counters = DriveCounters()
         self._stopped = False
@@ -427,8 +427,8 @@ class Drive(ABC):
         if feedback.state is DriveState.FAULT:
             return f"{self.name}: drive reports a fault"
         heartbeat = feedback.heartbeat  # -inf until the first one
-        if heartbeat > -math.inf and self.network.clock() - heartbeat > self._heartbeat_timeout:
-            timeout = self._heartbeat_timeout
+        if heartbeat > -math.inf and self.network.clock() - heartbeat > self.heartbeat_timeout:
+            timeout = self.heartbeat_timeout
             return f"{self.name}: heartbeat lost (none for more than {timeout * 1e3:.0f} ms)"
         return None
 

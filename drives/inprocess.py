@@ -29,7 +29,13 @@ from can.interfaces.virtual import VirtualBus, channels_lock
 
 # Buses served inline: the receive queue of a bus -> what answers the frames it holds.
 _served: dict[int, Callable[[], None]] = {}
-_answering = threading.local()
+
+
+class _Answering(threading.local):
+    active = False  # this thread is running an answer
+
+
+_answering = _Answering()
 
 
 class InProcessBus(VirtualBus):
@@ -57,7 +63,7 @@ class InProcessBus(VirtualBus):
 
     def answers_inline(self) -> bool:
         """Whether a receive on this bus runs answers of inline-served buses."""
-        return bool(_served) and not getattr(_answering, "active", False)
+        return bool(_served) and not _answering.active
 
     def shutdown(self) -> None:
         _served.pop(id(self.queue), None)
@@ -70,11 +76,12 @@ class InProcessBus(VirtualBus):
             if self.answers_inline():
                 _answer_waiting(self)
             return super().recv(timeout)
-        self._check_if_open()
+        if not self._open:
+            self._check_if_open()  # raises python-can's error
         own = self.queue  # this bus is its only reader: a frame counted is a frame got
         if own.qsize():
             return own.get_nowait()
-        if self.answers_inline():
+        if _served and not _answering.active:  # answers_inline(), without the call
             _answer_waiting(self)
         if timeout == 0:
             return own.get_nowait() if own.qsize() else None
@@ -86,27 +93,28 @@ class InProcessBus(VirtualBus):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """python-can's virtual ``send``: a copy of ``msg`` to every other bus on the
         channel, built slot by slot (:func:`unchecked_message`)."""
-        self._check_if_open()
+        if not self._open:
+            self._check_if_open()  # raises python-can's error
         timestamp = msg.timestamp if self.preserve_timestamps else time.time()
         all_sent = True
         data = msg.data
         for bus_queue in self.channel:
             if bus_queue is self.queue and not self.receive_own_messages:
                 continue
-            copy = unchecked_message(
-                timestamp=timestamp,
-                arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id,
-                is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame,
-                channel=self.channel_id,
-                dlc=msg.dlc,
-                data=bytearray(data),
-                is_fd=msg.is_fd,
-                is_rx=bus_queue is not self.queue,
-                bitrate_switch=msg.bitrate_switch,
-                error_state_indicator=msg.error_state_indicator,
-            )
+            # unchecked_message(), written out: this is every frame the loop sends
+            copy = _new_message(can.Message)
+            copy.timestamp = timestamp
+            copy.arbitration_id = msg.arbitration_id
+            copy.is_extended_id = msg.is_extended_id
+            copy.is_remote_frame = msg.is_remote_frame
+            copy.is_error_frame = msg.is_error_frame
+            copy.channel = self.channel_id
+            copy.dlc = msg.dlc
+            copy.data = bytearray(data)
+            copy.is_fd = msg.is_fd
+            copy.is_rx = bus_queue is not self.queue
+            copy.bitrate_switch = msg.bitrate_switch
+            copy.error_state_indicator = msg.error_state_indicator
             try:
                 bus_queue.put(copy, block=True, timeout=timeout)
             except queue.Full:
@@ -155,13 +163,13 @@ _new_message = can.Message.__new__
 def _answer_waiting(receiver: InProcessBus) -> None:
     """Run the answer of every other inline-served bus on ``receiver``'s channel that has
     frames waiting."""
-    _answering.active = True
-    try:
-        for bus_queue in receiver.channel:
-            if bus_queue is receiver.queue or not bus_queue.qsize():
-                continue
-            answer = _served.get(id(bus_queue))
-            if answer is not None:
+    for bus_queue in receiver.channel:
+        if bus_queue is receiver.queue or not bus_queue.qsize():
+            continue
+        answer = _served.get(id(bus_queue))
+        if answer is not None:
+            _answering.active = True
+            try:
                 answer()
-    finally:
-        _answering.active = False
+            finally:
+                _answering.active = False

@@ -37,9 +37,9 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from drives.drive import Drive, DriveError, DriveSet, Network
+from drives.drive import Drive, DriveError, DriveSet, DriveState, Network
 from drives.timing import realtime, tighten_timer_slack
-from manipulator.control import MotorReferences, ScalarDynamics, commanded_acceleration
+from manipulator.control import ComputedTorque, MotorReferences, ScalarDynamics
 from manipulator.error_bound import critical_damping, tracking_error_bound
 
 if TYPE_CHECKING:
@@ -189,6 +189,7 @@ class StreamLoop:
         kv = control.kv if control.kv is not None else critical_damping(control.kp)
         self.kv = [float(v) for v in kv]
         self.dynamics = ScalarDynamics(robot.arm.parameters)
+        self.law = ComputedTorque(self.dynamics, self.kp, self.kv)
         self.references = MotorReferences(robot.joints, spec.simulation.friction.smoothing)
         bound = tracking_error_bound(
             robot.arm,
@@ -313,6 +314,18 @@ class StreamLoop:
         network = self.network
         drives = self.drives.drives
         stop_requested = self.stop_request.is_set
+        network_clock = network.clock
+        faulted = DriveState.FAULT
+        # The supervisor's limits per joint (see _judge): position, and the error beyond
+        # which a stepper has lost steps or another joint has left its bound.
+        lowest = [-math.inf if lim is None else lim[0] for lim in self.position_limits]
+        highest = [math.inf if lim is None else lim[1] for lim in self.position_limits]
+        error_limit = [
+            following if stepper else tracking
+            for following, tracking, stepper in zip(
+                self.following_limit, self.error_limit, self.is_stepper, strict=True
+            )
+        ]
         timeout_cycles = self.robot.spec.stream.feedback_timeout_cycles
         tighten_timer_slack()
         # No cyclic garbage collection during the run: a collection pauses every thread for
@@ -360,12 +373,17 @@ class StreamLoop:
             lateness[k] = late
             # 1. feedback, 2. the supervisor. The feedback is the state at the previous
             # cycle's SYNC (or step): the error is judged against the plan at that instant.
+            # Each rule is judged here inline, and its message made (by drive.fault() or
+            # _judge) only once it is broken: a call per rule and drive costs the loop
+            # several times its warm price after every sleep.
             measured = self.plan_q[previous]
             theta = []
             omega = []
             errors = []
             reason = "stop requested (Ctrl-C / SIGTERM)" if stop_requested() else None
             feedback_late = False
+            out_of_bounds = False
+            now = network_clock()  # the clock heartbeats are stamped by
             for i, drive in enumerate(drives):
                 feedback = drive.feedback
                 position = feedback.position
@@ -375,6 +393,8 @@ class StreamLoop:
                 errors.append(error)
                 if abs(error) > max_error[i]:
                     max_error[i] = abs(error)
+                if not lowest[i] <= position <= highest[i] or abs(error) > error_limit[i]:
+                    out_of_bounds = True
                 updates = feedback.updates
                 if updates == last_updates[i]:
                     stale[i] += 1
@@ -382,12 +402,16 @@ class StreamLoop:
                 else:
                     stale[i] = 0
                     last_updates[i] = updates
-                if reason is None:
-                    reason = drive.fault()
+                if reason is None and (
+                    feedback.fault is not None
+                    or feedback.state is faulted
+                    or now - feedback.heartbeat > drive.heartbeat_timeout
+                ):
+                    reason = drive.fault()  # None until the first heartbeat
                 if reason is None and stale[i] > timeout_cycles:
                     reason = f"{drive.name}: feedback missing for {stale[i]} cycles"
             q_d = self.plan_q[k]
-            if reason is None:
+            if reason is None and out_of_bounds:
                 reason = self._judge(theta, errors)
             if reason is not None:
                 self._fault(summary, k, reason)
@@ -397,23 +421,15 @@ class StreamLoop:
                 # The feedback is a period old (the state at the last SYNC): carried forward
                 # to this cycle's start with the acceleration last commanded, so that eq
                 # (6.3) acts on the state its torque will meet.
-                ahead = (k - previous) * period if cycles else 0.0
-                theta_now = [
-                    q + ahead * (w + 0.5 * ahead * a)
-                    for q, w, a in zip(theta, omega, last_acceleration, strict=True)
-                ]
-                omega_now = [w + ahead * a for w, a in zip(omega, last_acceleration, strict=True)]
-                acceleration = commanded_acceleration(
+                torque, acceleration, speeds = self.law(
                     self.plan_qdd[k],
                     self.plan_qd[k],
                     q_d,
-                    omega_now,
-                    theta_now,
-                    self.kp,
-                    self.kv,
+                    theta,
+                    omega,
+                    last_acceleration,
+                    (k - previous) * period if cycles else 0.0,
                 )
-                torque = self.dynamics.inverse_dynamics(theta_now, omega_now, acceleration)
-                speeds = omega_now
                 last_acceleration = acceleration
             else:
                 acceleration = self.held_qdd[k]

@@ -149,6 +149,58 @@ def computed_torque(
     return dynamics.inverse_dynamics(theta, omega, acceleration)
 
 
+class ComputedTorque:
+    """Eq (6.3) for one cycle of the real-time loop, on a measured state carried ahead.
+
+    The loop's feedback is the state at the last SYNC, ``ahead`` seconds before the torque
+    acts: it is carried forward with the acceleration last commanded (theta + ahead (omega
+    + ahead a / 2), omega + ahead a), and eq (6.3) acts on that state:
+    a = alpha_d + Kv (omega_d - omega) + Kp (theta_d - theta), tau = M a + V + G. One call
+    a cycle, written out for two joints (for more, :func:`commanded_acceleration` and
+    :meth:`ScalarDynamics.inverse_dynamics` as they are): each call and list built costs
+    the loop several times its warm price after every sleep."""
+
+    def __init__(self, dynamics: ScalarDynamics, kp: Sequence[float], kv: Sequence[float]) -> None:
+        self.dynamics = dynamics
+        self.kp = [float(v) for v in kp]
+        self.kv = [float(v) for v in kv]
+        self.two_joints = dynamics.n == 2
+
+    def __call__(
+        self,
+        alpha_d: Sequence[float],
+        omega_d: Sequence[float],
+        theta_d: Sequence[float],
+        theta: Sequence[float],
+        omega: Sequence[float],
+        last_acceleration: Sequence[float],
+        ahead: float,
+    ) -> tuple[list[float], list[float], list[float]]:
+        """(tau, the commanded acceleration a, omega carried ahead) for this cycle."""
+        if not self.two_joints:
+            theta_now = [
+                q + ahead * (w + 0.5 * ahead * a)
+                for q, w, a in zip(theta, omega, last_acceleration, strict=True)
+            ]
+            omega_now = [w + ahead * a for w, a in zip(omega, last_acceleration, strict=True)]
+            acceleration = commanded_acceleration(
+                alpha_d, omega_d, theta_d, omega_now, theta_now, self.kp, self.kv
+            )
+            torque = self.dynamics.inverse_dynamics(theta_now, omega_now, acceleration)
+            return torque, acceleration, omega_now
+        last_1, last_2 = last_acceleration
+        w1 = omega[0] + ahead * last_1
+        w2 = omega[1] + ahead * last_2
+        q1 = theta[0] + ahead * (omega[0] + 0.5 * ahead * last_1)
+        q2 = theta[1] + ahead * (omega[1] + 0.5 * ahead * last_2)
+        kp, kv = self.kp, self.kv
+        a1 = alpha_d[0] + kv[0] * (omega_d[0] - w1) + kp[0] * (theta_d[0] - q1)
+        a2 = alpha_d[1] + kv[1] * (omega_d[1] - w2) + kp[1] * (theta_d[1] - q2)
+        omega_now = [w1, w2]
+        acceleration = [a1, a2]
+        return self.dynamics._two_link((q1, q2), omega_now, acceleration), acceleration, omega_now
+
+
 class MotorReferences:
     """Joint torques to motor-side references, per joint, for the real-time loop.
 

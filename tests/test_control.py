@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from manipulator.actuators import loss_factor
 from manipulator.arm import Arm
 from manipulator.control import (
+    ComputedTorque,
     MotorReferences,
     ScalarDynamics,
     commanded_acceleration,
@@ -51,6 +52,43 @@ def test_computed_torque_is_eq_6_3(example_robot: Robot) -> None:
         ScalarDynamics(arm.parameters), theta.tolist(), omega.tolist(), acceleration
     )
     np.testing.assert_allclose(got, expected, rtol=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    arm=arms(min_links=1, max_links=4),
+    seed=st.integers(0, 2**31 - 1),
+    ahead=st.sampled_from([0.0, 1e-3, 2.5e-3]),
+)
+def test_the_loops_law_is_eq_6_3_on_the_state_carried_ahead(
+    arm: Arm, seed: int, ahead: float
+) -> None:
+    n = arm.n_joints
+    (theta, theta_d), (omega, omega_d), (alpha_d, last) = joint_states(n, 2, seed)
+    rng = np.random.default_rng(seed + 1)
+    kp, kv = rng.uniform(10.0, 900.0, n), rng.uniform(1.0, 60.0, n)
+    # The state the torque will meet: the feedback carried ahead at the last acceleration.
+    theta_now = theta + ahead * omega + 0.5 * ahead**2 * last
+    omega_now = omega + ahead * last
+    bracket = alpha_d + kv * (omega_d - omega_now) + kp * (theta_d - theta_now)
+    expected = (
+        arm.mass_matrix(theta_now) @ bracket
+        + arm.velocity_terms(theta_now, omega_now)
+        + arm.gravity_terms(theta_now)
+    )
+    law = ComputedTorque(ScalarDynamics(arm.parameters), kp.tolist(), kv.tolist())
+    torque, acceleration, speeds = law(
+        alpha_d.tolist(),
+        omega_d.tolist(),
+        theta_d.tolist(),
+        theta.tolist(),
+        omega.tolist(),
+        last.tolist(),
+        ahead,
+    )
+    np.testing.assert_allclose(acceleration, bracket, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(speeds, omega_now, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(torque, expected, rtol=1e-9, atol=1e-9)
 
 
 @pytest.mark.parametrize(("qd", "sign"), [(1.0, 1.0), (-1.0, -1.0)])
