@@ -31,7 +31,7 @@ import gc
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -58,11 +58,13 @@ class CycleRecord(NamedTuple):
     start: float  # clock at the cycle's start, s
     lateness: float  # start - deadline, s
     compute: float  # start to last frame sent, s
-    reference: tuple[float, ...]  # what each drive was sent, SI
-    joint_torque: tuple[float, ...]  # tau of eq (6.1) or (6.3), N*m
-    position: tuple[float, ...]  # measured theta, rad
-    velocity: tuple[float, ...]  # measured omega, rad/s
-    error: tuple[float, ...]  # theta_d - theta, rad
+    # Per joint: lists the loop built for the cycle (or the plan's rows) and never changes
+    # after, handed over as they are.
+    reference: Sequence[float]  # what each drive was sent, SI
+    joint_torque: Sequence[float]  # tau of eq (6.1) or (6.3), N*m
+    position: Sequence[float]  # measured theta, rad
+    velocity: Sequence[float]  # measured omega, rad/s
+    error: Sequence[float]  # theta_d - theta, rad
 
 
 @dataclass
@@ -468,11 +470,11 @@ class StreamLoop:
                         start,
                         late,
                         done - start,
-                        tuple(sent),
-                        tuple(torque),
-                        tuple(theta),
-                        tuple(omega),
-                        tuple(errors),
+                        sent,
+                        torque,
+                        theta,
+                        omega,
+                        errors,
                     )
                 )
             k += 1
