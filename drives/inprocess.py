@@ -92,7 +92,7 @@ class InProcessBus(VirtualBus):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """python-can's virtual ``send``: a copy of ``msg`` to every other bus on the
-        channel, built slot by slot (:func:`unchecked_message`)."""
+        channel, built slot by slot as :func:`unchecked_message` builds one."""
         if not self._open:
             self._check_if_open()  # raises python-can's error
         timestamp = msg.timestamp if self.preserve_timestamps else time.time()
