@@ -118,20 +118,17 @@ def cold_start(robot: Robot, samples: int = 2000) -> dict[str, float]:
     a multiple of their time (caches and branch predictors no longer hold the loop's code),
     and so every loop here pays that multiple on its work. Returns each median, s."""
     from drives.timing import realtime, tighten_timer_slack
-    from manipulator.control import MotorReferences, ScalarDynamics, commanded_acceleration
+    from manipulator.control import ComputedTorque, MotorReferences, ScalarDynamics
 
-    dynamics = ScalarDynamics(robot.arm.parameters)
+    computed_torque = ComputedTorque(ScalarDynamics(robot.arm.parameters), [400.0] * 2, [40.0] * 2)
     references = MotorReferences(robot.joints)
-    kp, kv = [400.0, 400.0], [40.0, 40.0]
 
     def law() -> float:
-        theta, omega = [0.4, 0.3], [0.1, 0.1]
-        acceleration = commanded_acceleration(
-            [0.1, 0.2], [0.3, 0.1], [0.5, 0.2], omega, theta, kp, kv
+        torque, acceleration, speeds = computed_torque(
+            [0.1, 0.2], [0.3, 0.1], [0.5, 0.2], [0.4, 0.3], [0.1, 0.1], [0.2, -0.1], 1e-3
         )
-        torque = dynamics.inverse_dynamics(theta, omega, acceleration)
-        return references.motor_torque(0, torque[0], 0.1, acceleration[0]) + (
-            references.motor_torque(1, torque[1], 0.1, acceleration[1])
+        return references.motor_torque(0, torque[0], speeds[0], acceleration[0]) + (
+            references.motor_torque(1, torque[1], speeds[1], acceleration[1])
         )
 
     clock = time.perf_counter
