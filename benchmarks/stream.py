@@ -132,23 +132,24 @@ def cold_start(robot: Robot, samples: int = 2000) -> dict[str, float]:
         )
 
     clock = time.perf_counter
-    medians = {}
-    tighten_timer_slack()
+    waits = ("back_to_back", "after_sleep", "after_spin")
+    took: dict[str, list[float]] = {wait: [] for wait in waits}
+    rounds = 10  # the three in turn, a block of each a round: a noisy spell of the host's
+    tighten_timer_slack()  # falls on all three, not on one
     with realtime(50):
-        for wait in ("back_to_back", "after_sleep", "after_spin"):
-            took = np.empty(samples)
-            for k in range(samples):
-                if wait == "after_sleep":
-                    time.sleep(1e-3)
-                elif wait == "after_spin":
-                    until = clock() + 1e-3
-                    while clock() < until:
-                        pass
-                begin = clock()
-                law()
-                took[k] = clock() - begin
-            medians[wait] = float(np.median(took))
-    return medians
+        for _ in range(rounds):
+            for wait in waits:
+                for _ in range(samples // rounds):
+                    if wait == "after_sleep":
+                        time.sleep(1e-3)
+                    elif wait == "after_spin":
+                        until = clock() + 1e-3
+                        while clock() < until:
+                            pass
+                    begin = clock()
+                    law()
+                    took[wait].append(clock() - begin)
+    return {wait: float(np.median(took[wait])) for wait in waits}
 
 
 def _figures(
