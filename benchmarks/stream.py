@@ -252,13 +252,17 @@ class Relay:
         self.drives.stderr.readline()
 
     def bus(self) -> Any:
-        from drives.bus import BusOptions, open_bus
+        """The relay's bus as `armdrive stream` opens it from the same options (armdrive's
+        defaults included: ``tcp_tune``, TCP_NODELAY and quick ACKs)."""
+        from drives.bus import BusOptions, open_bus, resolve_bus_options
 
         return open_bus(
-            BusOptions(
-                interface="socketcand",
-                channel="armdrive",
-                extra={"host": "127.0.0.1", "port": self.port},
+            resolve_bus_options(
+                BusOptions(
+                    interface="socketcand",
+                    channel="armdrive",
+                    extra={"host": "127.0.0.1", "port": self.port},
+                )
             )
         )
 
