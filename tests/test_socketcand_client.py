@@ -213,11 +213,14 @@ def test_a_poll_empties_a_receive_buffer_fuller_than_one_read(wire: Wire) -> Non
     network = Network(can.Bus(interface="virtual", channel="socketcand-client-backlog"))
     network._connection = wire.connection
     heard: list[int] = []
-    network.subscribe(0x181, lambda m: heard.append(int.from_bytes(m.data, "little")))
-    one = element(0x181, bytes(2), False)
-    count = 2 * _READ_SIZE // len(one) + 7  # more than two reads' worth, cut mid-element
+    network.subscribe(0x181, lambda m: heard.append(int.from_bytes(m.data, "big")))
+    # Unpadded, as a socketcand server writes them: 37 bytes, so reads end inside elements.
+    elements = [b"< frame 181 1700000000.000001 %04X >" % i for i in range(0x1200)]
+    count = len(elements)
+    stream = b"".join(elements)
+    assert len(stream) > 2 * _READ_SIZE and _READ_SIZE % len(elements[0])
     wire.server.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 8 * _READ_SIZE)
-    wire.send(b"".join(element(0x181, i.to_bytes(2, "little"), False) for i in range(count)))
+    wire.send(stream)
     assert network.poll(0.0) == count  # one poll: every frame that was waiting
     assert heard == list(range(count))
     assert network.undecodable == 0 and wire.connection.partial == ""
