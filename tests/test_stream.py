@@ -12,6 +12,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -20,7 +21,7 @@ from drives.canopen_frames import rpdo_id
 from drives.drive import Direction, Network
 from drives.odrive_frames import AxisState, CommandId, arbitration_id
 from drives.session import EmbeddedBus, run_stream
-from drives.stream import StreamSummary
+from drives.stream import StreamLoop, StreamSummary
 from manipulator import Robot, robot_from_text
 from tests.conftest import CONFIGS
 
@@ -400,17 +401,30 @@ def test_a_late_wake_up_is_told_apart_from_an_overrun(
     monkeypatch: pytest.MonkeyPatch, delay: float, lost: int
 ) -> None:
     """A loop woken ``delay`` periods late once (a host that did not run it in time): 2.5
-    skips two cycles, 0.95 gets its frames out more than a period late; either is lost to a
-    late wake-up, and the longest wake-up delay says how late."""
+    skips two cycles, 0.95 gets its frames out more than a period late (its cycle's work
+    made a tenth of a period of CPU, so that it does on any host); either is lost to a late
+    wake-up, and the longest wake-up delay says how late."""
     bot = robot("example_3a")
     period = 1.0 / bot.spec.trajectory.rate
     idles = itertools.count()
     sleep = Network.idle
+    send = StreamLoop._send
+    woken_late = [False]
 
     def idle(self: Network, seconds: float) -> None:
-        sleep(self, seconds + (delay * period if next(idles) == 200 else 0.0))
+        woken_late[0] = next(idles) == 200
+        sleep(self, seconds + (delay * period if woken_late[0] else 0.0))
+
+    def working_send(self: StreamLoop, *args: Any) -> Any:
+        if woken_late[0]:  # the loop's own work, on the CPU: not a wait
+            woken_late[0] = False
+            end = time.thread_time() + 0.1 * period
+            while time.thread_time() < end:
+                pass
+        return send(self, *args)
 
     monkeypatch.setattr(Network, "idle", idle)
+    monkeypatch.setattr(StreamLoop, "_send", working_send)
     summary = run_stream(bot)
     assert summary.faults == [], summary.faults
     assert summary.late_wakes >= lost  # (an overrun, were it miscounted so)
