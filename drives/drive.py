@@ -272,11 +272,25 @@ def _socketcand_writer(bus: can.BusABC) -> Callable[[str], None] | None:
 def _socketcand_send(message: can.Message) -> str:
     """The ``< send ID LEN BYTES >`` element python-can's socketcand client writes for
     ``message`` (each byte as two hex digits, where it writes one or two: the server reads
-    both)."""
-    can_id = message.arbitration_id
-    ident = f"{can_id & 0x1FFFFFFF:08X}" if message.is_extended_id else f"{can_id & 0x7FF:03X}"
+    both). Its head, ``< send ID LEN``, is made once per id and length (a cycle's frames
+    repeat theirs) and kept, for up to :data:`_SEND_HEADS_KEPT` of them."""
     length = message.dlc
-    return f"< send {ident} {length:X} {message.data[:length].hex(' ')} >"
+    key = (message.arbitration_id, message.is_extended_id, length)
+    head = _send_heads.get(key)
+    if head is None:
+        head = _send_head(*key)
+        if len(_send_heads) < _SEND_HEADS_KEPT:
+            _send_heads[key] = head
+    return f"{head} {message.data[:length].hex(' ')} >"
+
+
+def _send_head(can_id: int, extended: bool, length: int) -> str:
+    ident = f"{can_id & 0x1FFFFFFF:08X}" if extended else f"{can_id & 0x7FF:03X}"
+    return f"< send {ident} {length:X}"
+
+
+_SEND_HEADS_KEPT = 4096  # more than any bus's cyclic frames; the rest are made each time
+_send_heads: dict[tuple[int, bool, int], str] = {}
 
 
 class DriveState(enum.Enum):

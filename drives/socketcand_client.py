@@ -37,6 +37,7 @@ from drives.inprocess import unchecked_message
 _MAX_PARTIAL = 256
 _READ_SIZE = 65536  # bytes a read takes at most: over a thousand frames
 _QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)  # Linux only
+_NEW_MESSAGE = can.Message.__new__  # a message with no slot set (see unchecked_message)
 
 
 class SocketcandConnection:
@@ -121,6 +122,9 @@ class SocketcandConnection:
         """Every complete element of ``text`` into :attr:`waiting`; keeps the incomplete
         rest in :attr:`partial`."""
         waiting = self.waiting
+        channel = self.channel
+        new_message = _NEW_MESSAGE
+        Message = can.Message  # noqa: N806 (the class, bound for the loop)
         start = 0
         end = len(text)
         while start < end:
@@ -138,7 +142,36 @@ class SocketcandConnection:
                 break
             words = text[opening + 1 : closing].split()
             start = closing + 1
-            message = _frame(words, self.channel)
+            if len(words) == 4 and words[0] == "frame" and len(words[1]) == 3:
+                # The common element (an 11-bit frame with its data contiguous), built here
+                # and not by _frame: two calls a frame less (after each of the loop's
+                # sleeps, every call costs several times its warm price).
+                try:
+                    can_id = int(words[1], 16)
+                    timestamp = float(words[2])
+                    data = bytearray.fromhex(words[3])
+                except ValueError:
+                    self.garbled += 1
+                    continue
+                if can_id > 0x7FF or len(data) > 64:
+                    self.garbled += 1
+                    continue
+                frame = new_message(Message)  # as unchecked_message makes it
+                frame.timestamp = timestamp
+                frame.arbitration_id = can_id
+                frame.is_extended_id = False
+                frame.is_remote_frame = False
+                frame.is_error_frame = False
+                frame.channel = channel
+                frame.dlc = len(data)
+                frame.data = data
+                frame.is_fd = False
+                frame.is_rx = True
+                frame.bitrate_switch = False
+                frame.error_state_indicator = False
+                waiting.append(frame)
+                continue
+            message = _frame(words, channel)
             if message is None:
                 self.garbled += 1
             else:

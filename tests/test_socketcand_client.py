@@ -15,11 +15,15 @@ from types import SimpleNamespace
 
 import can
 import pytest
-from can.interfaces.socketcand.socketcand import convert_ascii_message_to_can_message
+from can.interfaces.socketcand.socketcand import (
+    convert_ascii_message_to_can_message,
+    convert_can_message_to_ascii_message,
+)
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drives.drive import DriveError, Network
+from drives import drive
+from drives.drive import DriveError, Network, _socketcand_send
 from drives.relay import _frame_element
 from drives.socketcand_client import SocketcandConnection
 
@@ -109,6 +113,42 @@ def test_frames_read_as_python_cans_client_parses_them_however_the_stream_is_cut
         assert w.connection.garbled == 0 and w.connection.partial == ""
     finally:
         w.close()
+
+
+def sent_fields(element: str) -> tuple[str, int, list[int]]:
+    """A ``< send ID LEN BYTES >`` element as the server reads it: the id as written
+    (its width tells 11 from 29 bits), the length, the bytes (one or two hex digits each)."""
+    words = element.removeprefix("< send ").removesuffix(" >").split()
+    return words[0], int(words[1], 16), [int(byte, 16) for byte in words[2:]]
+
+
+@given(sent=st.lists(frames, min_size=1, max_size=8), heads_kept=st.sampled_from([0, 4096]))
+def test_send_elements_say_what_python_cans_client_writes_with_kept_heads_or_without(
+    sent: list[tuple[int, bytes, bool]], heads_kept: int
+) -> None:
+    messages = [
+        can.Message(arbitration_id=can_id, data=data, is_extended_id=extended)
+        for can_id, data, extended in sent
+    ]
+    saved = drive._SEND_HEADS_KEPT, dict(drive._send_heads)
+    drive._send_heads.clear()
+    drive._SEND_HEADS_KEPT = heads_kept
+    try:
+        for _ in range(2):  # the second time from the kept heads, if any were kept
+            for message in messages:
+                ours = _socketcand_send(message)
+                assert sent_fields(ours) == sent_fields(
+                    convert_can_message_to_ascii_message(message)
+                )
+        assert len(drive._send_heads) == (
+            len({(m.arbitration_id, m.is_extended_id, m.dlc) for m in messages})
+            if heads_kept
+            else 0
+        )
+    finally:
+        drive._SEND_HEADS_KEPT = saved[0]
+        drive._send_heads.clear()
+        drive._send_heads.update(saved[1])
 
 
 def test_an_error_element_is_an_error_frame_as_python_can_reads_it(wire: Wire) -> None:
