@@ -164,12 +164,13 @@ def _report(summary: StreamSummary, json_output: bool) -> None:
             f"stopped: {reason} (cycle {fault.cycle}, t = {fault.t:.3f} s{times})",
             file=sys.stderr,
         )
+    ran = summary.cycles > 0  # a run stopped at start-up measured nothing
     rows = [
         [
             name,
-            f"{math.degrees(err):.4f}",
+            f"{math.degrees(err):.4f}" if ran else "-",
             f"{math.degrees(bound):.4f}",
-            "yes" if err <= bound else "NO",
+            ("yes" if err <= bound else "NO") if ran else "-",
         ]
         for name, err, bound in zip(summary.joints, summary.max_error, summary.bound, strict=True)
     ]
@@ -182,7 +183,9 @@ def _report(summary: StreamSummary, json_output: bool) -> None:
         ["joint", "max |error| (deg)", "bound (deg)", "within"],
         rows,
         caption=(
-            f"lateness p50 {summary.lateness_p50 * 1e6:.0f} us, p99 "
+            "no cycle ran"
+            if not ran
+            else f"lateness p50 {summary.lateness_p50 * 1e6:.0f} us, p99 "
             f"{summary.lateness_p99 * 1e6:.0f} us, longest wake-up delay "
             f"{summary.wake_delay_max * 1e6:.0f} us; compute p50 "
             f"{summary.compute_p50 * 1e6:.0f} us; loop CPU "

@@ -129,3 +129,37 @@ def test_stream_to_a_relay_that_is_not_running_is_one_line_and_exit_2() -> None:
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), done.stderr
+
+
+def test_a_stream_whose_drives_never_answer_stops_at_start_up_and_claims_no_tracking(
+    relay_port: int, tmp_path: Path
+) -> None:
+    done = subprocess.run(
+        armdrive(
+            "stream",
+            str(CONFIGS / "example_3a.yaml"),
+            "--interface",
+            "socketcand",
+            "--channel",
+            "nobody-here",
+            "--bus-option",
+            "host=127.0.0.1",
+            "--bus-option",
+            f"port={relay_port}",
+            "--record",
+            str(tmp_path / "run.mcap"),
+        ),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT,
+        check=False,
+    )
+    assert done.returncode == 1
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert lines[0].startswith("stopped: start-up: no answer within") and "node 1" in lines[0]
+    assert "0/2001" in done.stdout and "no cycle ran" in done.stdout
+    # no tracking error measured, none claimed within its bound
+    assert "yes" not in done.stdout and "nan" not in done.stdout
+    assert (tmp_path / "run.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"
