@@ -117,6 +117,7 @@ class StreamSummary:
         return not self.faults and self.cycles == self.planned_cycles
 
     def as_json(self) -> dict[str, Any]:
+        ran = self.cycles > 0  # a run stopped at start-up measured no error: null, not 0
         return {
             "robot": self.robot,
             "mode": self.mode,
@@ -125,9 +126,11 @@ class StreamSummary:
             "cycles": self.cycles,
             "planned_cycles": self.planned_cycles,
             "missed_deadlines": self.missed_deadlines,
-            "max_error": self.max_error,
+            "max_error": self.max_error if ran else [None] * len(self.joints),
             "bound": self.bound,
-            "within_bound": [e <= b for e, b in zip(self.max_error, self.bound, strict=True)],
+            "within_bound": [
+                e <= b if ran else None for e, b in zip(self.max_error, self.bound, strict=True)
+            ],
             "faults": [{"cycle": f.cycle, "t": f.t, "reason": f.reason} for f in self.faults],
             "stop_reason": self.stop_reason,
             "record": self.record,

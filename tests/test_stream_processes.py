@@ -163,3 +163,11 @@ def test_a_stream_whose_drives_never_answer_stops_at_start_up_and_claims_no_trac
     # no tracking error measured, none claimed within its bound
     assert "yes" not in done.stdout and "nan" not in done.stdout
     assert (tmp_path / "run.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"
+    # the same in JSON: nothing measured is null, not an error of 0 within its bound
+    document = json.loads(
+        subprocess.run(
+            [*done.args, "--json"], cwd=ROOT, capture_output=True, text=True, timeout=TIMEOUT
+        ).stdout
+    )
+    assert document["cycles"] == 0 and document["faults"]
+    assert document["max_error"] == [None, None] and document["within_bound"] == [None, None]
