@@ -210,6 +210,10 @@ def _deg(value: float | None) -> str:
     return "-" if value is None or not math.isfinite(value) else f"{math.degrees(value):.4f}"
 
 
+def _verdict(within: bool | None) -> str:
+    return "-" if within is None else "yes" if within else "[bold red]NO[/]"
+
+
 def _pair(peak: float | None, limit: float | None, scale: float = 1.0, digits: int = 3) -> str:
     def shown(value: float | None) -> str:
         if value is None or not math.isfinite(value):
@@ -242,7 +246,7 @@ def print_summary(summary: ReplaySummary) -> None:
             joint.name,
             _deg(joint.max_error),
             _deg(joint.bound),
-            "yes" if joint.within_bound else "[bold red]NO[/]",
+            _verdict(joint.within_bound),
             _pair(joint.peak_torque, joint.torque_limit),
             _pair(joint.peak_current, joint.current_limit),
             _pair(joint.peak_speed, joint.speed_limit, rpm),

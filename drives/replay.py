@@ -386,7 +386,10 @@ class JointFigures:
     pullout_utilisation: float | None = None
 
     @property
-    def within_bound(self) -> bool:
+    def within_bound(self) -> bool | None:
+        """None when the run has no cycle to measure an error on."""
+        if math.isnan(self.max_error):
+            return None
         return bool(self.max_error <= self.bound)
 
 

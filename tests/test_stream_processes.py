@@ -171,3 +171,16 @@ def test_a_stream_whose_drives_never_answer_stops_at_start_up_and_claims_no_trac
     )
     assert document["cycles"] == 0 and document["faults"]
     assert document["max_error"] == [None, None] and document["within_bound"] == [None, None]
+    # and so does its replay, from the recording
+    replayed = subprocess.run(
+        armdrive("replay", str(tmp_path / "run.mcap"), "--json"),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT,
+        check=False,
+    )
+    assert replayed.returncode == 1  # the run faulted
+    document = json.loads(replayed.stdout)
+    assert document["cycles"] == 0 and document["within_bound"] == [None, None]
+    assert document["recorded_summary"]["within_bound"] == [None, None]
