@@ -83,6 +83,7 @@ class Network:
         self.last_error: str | None = None
         self._logged_undecodable = False
         self._batch: list[str] | None = None  # a batch's < send > elements, to write
+        self._send_heads: dict[tuple[int, bool, int], str] = {}  # their heads, by id and length
         from drives.socketcand_client import SocketcandConnection
 
         # On python-can's socketcand client, its connection read and written directly.
@@ -117,7 +118,7 @@ class Network:
         for tap in self._taps:
             tap(message, Direction.TX)
         if self._batch is not None:
-            self._batch.append(_socketcand_send(message))
+            self._batch.append(_socketcand_send(message, self._send_heads))
             return
         try:
             self.bus.send(message)
@@ -269,18 +270,18 @@ def _socketcand_writer(bus: can.BusABC) -> Callable[[str], None] | None:
     return None
 
 
-def _socketcand_send(message: can.Message) -> str:
+def _socketcand_send(message: can.Message, heads: dict[tuple[int, bool, int], str]) -> str:
     """The ``< send ID LEN BYTES >`` element python-can's socketcand client writes for
     ``message`` (each byte as two hex digits, where it writes one or two: the server reads
-    both). Its head, ``< send ID LEN``, is made once per id and length (a cycle's frames
-    repeat theirs) and kept, for up to :data:`_SEND_HEADS_KEPT` of them."""
+    both). Its head, ``< send ID LEN``, is looked up in ``heads`` by id and length (a
+    cycle's frames repeat theirs), and kept there if new, up to :data:`SEND_HEADS_KEPT`."""
     length = message.dlc
     key = (message.arbitration_id, message.is_extended_id, length)
-    head = _send_heads.get(key)
+    head = heads.get(key)
     if head is None:
         head = _send_head(*key)
-        if len(_send_heads) < _SEND_HEADS_KEPT:
-            _send_heads[key] = head
+        if len(heads) < SEND_HEADS_KEPT:
+            heads[key] = head
     return f"{head} {message.data[:length].hex(' ')} >"
 
 
@@ -289,8 +290,7 @@ def _send_head(can_id: int, extended: bool, length: int) -> str:
     return f"< send {ident} {length:X}"
 
 
-_SEND_HEADS_KEPT = 4096  # more than any bus's cyclic frames; the rest are made each time
-_send_heads: dict[tuple[int, bool, int], str] = {}
+SEND_HEADS_KEPT = 4096  # more than any bus's cyclic frames; the rest are made each time
 
 
 class DriveState(enum.Enum):

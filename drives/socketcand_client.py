@@ -124,7 +124,7 @@ class SocketcandConnection:
         waiting = self.waiting
         channel = self.channel
         new_message = _NEW_MESSAGE
-        Message = can.Message  # noqa: N806 (the class, bound for the loop)
+        message_class = can.Message
         start = 0
         end = len(text)
         while start < end:
@@ -156,7 +156,7 @@ class SocketcandConnection:
                 if can_id > 0x7FF or len(data) > 64:
                     self.garbled += 1
                     continue
-                frame = new_message(Message)  # as unchecked_message makes it
+                frame = new_message(message_class)  # as unchecked_message makes it
                 frame.timestamp = timestamp
                 frame.arbitration_id = can_id
                 frame.is_extended_id = False

@@ -130,25 +130,18 @@ def test_send_elements_say_what_python_cans_client_writes_with_kept_heads_or_wit
         can.Message(arbitration_id=can_id, data=data, is_extended_id=extended)
         for can_id, data, extended in sent
     ]
-    saved = drive._SEND_HEADS_KEPT, dict(drive._send_heads)
-    drive._send_heads.clear()
-    drive._SEND_HEADS_KEPT = heads_kept
+    heads: dict[tuple[int, bool, int], str] = {}
+    kept, drive.SEND_HEADS_KEPT = drive.SEND_HEADS_KEPT, heads_kept
     try:
         for _ in range(2):  # the second time from the kept heads, if any were kept
             for message in messages:
-                ours = _socketcand_send(message)
-                assert sent_fields(ours) == sent_fields(
-                    convert_can_message_to_ascii_message(message)
-                )
-        assert len(drive._send_heads) == (
-            len({(m.arbitration_id, m.is_extended_id, m.dlc) for m in messages})
-            if heads_kept
-            else 0
-        )
+                ours = _socketcand_send(message, heads)
+                theirs = convert_can_message_to_ascii_message(message)
+                assert sent_fields(ours) == sent_fields(theirs)
     finally:
-        drive._SEND_HEADS_KEPT = saved[0]
-        drive._send_heads.clear()
-        drive._send_heads.update(saved[1])
+        drive.SEND_HEADS_KEPT = kept
+    distinct = {(m.arbitration_id, m.is_extended_id, m.dlc) for m in messages}
+    assert len(heads) == (len(distinct) if heads_kept else 0)
 
 
 def test_an_error_element_is_an_error_frame_as_python_can_reads_it(wire: Wire) -> None:
