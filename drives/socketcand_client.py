@@ -121,10 +121,10 @@ class SocketcandConnection:
     def _parse(self, text: str) -> None:
         """Every complete element of ``text`` into :attr:`waiting`; keeps the incomplete
         rest in :attr:`partial`."""
+        if self._parse_frames(text):
+            return
         waiting = self.waiting
         channel = self.channel
-        new_message = _NEW_MESSAGE
-        message_class = can.Message
         start = 0
         end = len(text)
         while start < end:
@@ -142,35 +142,6 @@ class SocketcandConnection:
                 break
             words = text[opening + 1 : closing].split()
             start = closing + 1
-            if len(words) == 4 and words[0] == "frame" and len(words[1]) == 3:
-                # The common element (an 11-bit frame with its data contiguous), built here
-                # and not by _frame: two calls a frame less (after each of the loop's
-                # sleeps, every call costs several times its warm price).
-                try:
-                    can_id = int(words[1], 16)
-                    timestamp = float(words[2])
-                    data = bytearray.fromhex(words[3])
-                except ValueError:
-                    self.garbled += 1
-                    continue
-                if can_id > 0x7FF or len(data) > 64:
-                    self.garbled += 1
-                    continue
-                frame = new_message(message_class)  # as unchecked_message makes it
-                frame.timestamp = timestamp
-                frame.arbitration_id = can_id
-                frame.is_extended_id = False
-                frame.is_remote_frame = False
-                frame.is_error_frame = False
-                frame.channel = channel
-                frame.dlc = len(data)
-                frame.data = data
-                frame.is_fd = False
-                frame.is_rx = True
-                frame.bitrate_switch = False
-                frame.error_state_indicator = False
-                waiting.append(frame)
-                continue
             message = _frame(words, channel)
             if message is None:
                 self.garbled += 1
@@ -181,6 +152,56 @@ class SocketcandConnection:
             self.garbled += 1
             rest = ""
         self.partial = rest
+
+    def _parse_frames(self, text: str) -> bool:
+        """:meth:`_parse` of what a read of the relay holds: nothing but whole 11-bit frame
+        elements, one after the other (``< frame ID SECONDS DATA >< frame ...``, the data
+        contiguous), taken from one split of the whole text. Returns False, having taken
+        nothing, for anything else, which :meth:`_parse` then takes element by element."""
+        words = text.split()
+        count = (len(words) - 1) // 5  # "<", then per element: frame ID SECONDS DATA ">" or "><"
+        if (
+            count == 0
+            or len(words) != 5 * count + 1
+            or words[0] != "<"
+            or words[-1] != ">"
+            or words[1::5].count("frame") != count
+            or words[5:-1:5].count("><") != count - 1
+        ):
+            return False
+        frames = []
+        new_message = _NEW_MESSAGE
+        message_class = can.Message
+        channel = self.channel
+        for i in range(2, 5 * count, 5):
+            ident = words[i]
+            try:
+                can_id = int(ident, 16)
+                timestamp = float(words[i + 1])
+                data = bytearray.fromhex(words[i + 2])
+            except ValueError:
+                return False
+            if len(ident) != 3 or can_id > 0x7FF or len(data) > 64:
+                return False
+            # as unchecked_message makes it, without two calls a frame (after each of the
+            # loop's sleeps, every call costs several times its warm price)
+            frame = new_message(message_class)
+            frame.timestamp = timestamp
+            frame.arbitration_id = can_id
+            frame.is_extended_id = False
+            frame.is_remote_frame = False
+            frame.is_error_frame = False
+            frame.channel = channel
+            frame.dlc = len(data)
+            frame.data = data
+            frame.is_fd = False
+            frame.is_rx = True
+            frame.bitrate_switch = False
+            frame.error_state_indicator = False
+            frames.append(frame)
+        self.waiting.extend(frames)
+        self.partial = ""
+        return True
 
 
 def _frame(words: list[str], channel: Any) -> can.Message | None:
