@@ -155,8 +155,8 @@ class SocketcandConnection:
 
     def _parse_frames(self, text: str) -> bool:
         """:meth:`_parse` of what a read of the relay holds: nothing but whole 11-bit frame
-        elements, one after the other (``< frame ID SECONDS DATA >< frame ...``, the data
-        contiguous), taken from one split of the whole text. Returns False, having taken
+        elements with data, one after the other (``< frame ID SECONDS DATA >< frame ...``,
+        the data contiguous), taken from one split of the whole text. Returns False, having taken
         nothing, for anything else, which :meth:`_parse` then takes element by element."""
         words = text.split()
         count = (len(words) - 1) // 5  # "<", then per element: frame ID SECONDS DATA ">" or "><"

@@ -115,6 +115,27 @@ def test_frames_read_as_python_cans_client_parses_them_however_the_stream_is_cut
         w.close()
 
 
+@given(sent=st.lists(frames, min_size=1, max_size=6), cut=st.integers(1, 63))
+def test_a_read_of_whole_relay_frames_is_taken_in_one_split_and_a_cut_one_is_not(
+    sent: list[tuple[int, bytes, bool]], cut: int
+) -> None:
+    stream = b"".join(element(*f) for f in sent).decode()
+    connection = SocketcandConnection(SimpleNamespace(channel="ch"), socket.socket(), deque())
+    try:
+        assert not connection._parse_frames(stream[:-cut])  # ends inside an element
+        assert not connection.waiting
+        whole = connection._parse_frames(stream)
+        # 11-bit frames with data only (an empty frame is an element of four words)
+        assert whole == all(not extended and data for _, data, extended in sent)
+        if whole:
+            expected = [
+                convert_ascii_message_to_can_message(text + ">") for text in stream.split(">")[:-1]
+            ]
+            assert [fields(m) for m in connection.waiting] == [fields(m) for m in expected]
+    finally:
+        connection.sock.close()
+
+
 def sent_fields(element: str) -> tuple[str, int, list[int]]:
     """A ``< send ID LEN BYTES >`` element as the server reads it: the id as written
     (its width tells 11 from 29 bits), the length, the bytes (one or two hex digits each)."""
