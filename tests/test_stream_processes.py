@@ -17,6 +17,27 @@ from tests.test_relay import armdrive
 TIMEOUT = 60.0
 
 
+def relay_bus(port: int, channel: str = "armdrive") -> list[str]:
+    """The bus options of a relay's channel on 127.0.0.1."""
+    return [
+        "--interface",
+        "socketcand",
+        "--channel",
+        channel,
+        "--bus-option",
+        "host=127.0.0.1",
+        "--bus-option",
+        f"port={port}",
+    ]
+
+
+def run(*arguments: str) -> subprocess.CompletedProcess[str]:
+    """``armdrive ARGUMENTS`` to its end, its output captured."""
+    return subprocess.run(
+        armdrive(*arguments), cwd=ROOT, capture_output=True, text=True, timeout=TIMEOUT, check=False
+    )
+
+
 @pytest.fixture
 def relay_port() -> Iterator[int]:
     process = subprocess.Popen(
@@ -41,16 +62,7 @@ def relay_port() -> Iterator[int]:
 def test_stream_through_the_relay_to_simulated_drives_in_another_process(
     relay_port: int, name: str, tmp_path: Path
 ) -> None:
-    bus = [
-        "--interface",
-        "socketcand",
-        "--channel",
-        "armdrive",
-        "--bus-option",
-        "host=127.0.0.1",
-        "--bus-option",
-        f"port={relay_port}",
-    ]
+    bus = relay_bus(relay_port)
     # The chain is under test here, not the supervisor (tests/test_stream.py pins its
     # rules): room for a shared machine's hiccups, as there.
     text = (CONFIGS / f"{name}.yaml").read_text()
@@ -70,14 +82,7 @@ def test_stream_through_the_relay_to_simulated_drives_in_another_process(
         assert drives.stderr is not None
         banner = drives.stderr.readline()
         assert "simulated drives of" in banner, banner
-        done = subprocess.run(
-            armdrive("stream", config, *bus, "--json", "--record", str(tmp_path / "run.mcap")),
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=TIMEOUT,
-            check=False,
-        )
+        done = run("stream", config, *bus, "--json", "--record", str(tmp_path / "run.mcap"))
     finally:
         drives.terminate()
         drives.communicate(timeout=TIMEOUT)
@@ -107,25 +112,7 @@ def test_sim_drives_refuses_an_in_process_bus() -> None:
 
 
 def test_stream_to_a_relay_that_is_not_running_is_one_line_and_exit_2() -> None:
-    done = subprocess.run(
-        armdrive(
-            "stream",
-            str(CONFIGS / "example_3a.yaml"),
-            "--interface",
-            "socketcand",
-            "--channel",
-            "armdrive",
-            "--bus-option",
-            "host=127.0.0.1",
-            "--bus-option",
-            "port=1",
-        ),
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT,
-        check=False,
-    )
+    done = run("stream", str(CONFIGS / "example_3a.yaml"), *relay_bus(1))
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), done.stderr
@@ -134,27 +121,9 @@ def test_stream_to_a_relay_that_is_not_running_is_one_line_and_exit_2() -> None:
 def test_a_stream_whose_drives_never_answer_stops_at_start_up_and_claims_no_tracking(
     relay_port: int, tmp_path: Path
 ) -> None:
-    done = subprocess.run(
-        armdrive(
-            "stream",
-            str(CONFIGS / "example_3a.yaml"),
-            "--interface",
-            "socketcand",
-            "--channel",
-            "nobody-here",
-            "--bus-option",
-            "host=127.0.0.1",
-            "--bus-option",
-            f"port={relay_port}",
-            "--record",
-            str(tmp_path / "run.mcap"),
-        ),
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT,
-        check=False,
-    )
+    recording = str(tmp_path / "run.mcap")
+    arguments = ["stream", str(CONFIGS / "example_3a.yaml"), *relay_bus(relay_port, "nobody-here")]
+    done = run(*arguments, "--record", recording)
     assert done.returncode == 1
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1, done.stderr
@@ -162,24 +131,13 @@ def test_a_stream_whose_drives_never_answer_stops_at_start_up_and_claims_no_trac
     assert "0/2001" in done.stdout and "no cycle ran" in done.stdout
     # no tracking error measured, none claimed within its bound
     assert "yes" not in done.stdout and "nan" not in done.stdout
-    assert (tmp_path / "run.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"
+    assert Path(recording).read_bytes()[:8] == b"\x89MCAP0\r\n"
     # the same in JSON: nothing measured is null, not an error of 0 within its bound
-    document = json.loads(
-        subprocess.run(
-            [*done.args, "--json"], cwd=ROOT, capture_output=True, text=True, timeout=TIMEOUT
-        ).stdout
-    )
+    document = json.loads(run(*arguments, "--record", recording, "--json").stdout)
     assert document["cycles"] == 0 and document["faults"]
     assert document["max_error"] == [None, None] and document["within_bound"] == [None, None]
     # and so does its replay, from the recording
-    replayed = subprocess.run(
-        armdrive("replay", str(tmp_path / "run.mcap"), "--json"),
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT,
-        check=False,
-    )
+    replayed = run("replay", recording, "--json")
     assert replayed.returncode == 1  # the run faulted
     document = json.loads(replayed.stdout)
     assert document["cycles"] == 0 and document["within_bound"] == [None, None]
