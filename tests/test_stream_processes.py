@@ -98,14 +98,7 @@ def test_stream_through_the_relay_to_simulated_drives_in_another_process(
 
 
 def test_sim_drives_refuses_an_in_process_bus() -> None:
-    done = subprocess.run(
-        armdrive("sim-drives", str(CONFIGS / "example_3a.yaml")),
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT,
-        check=False,
-    )
+    done = run("sim-drives", str(CONFIGS / "example_3a.yaml"))
     assert done.returncode == 2
     assert done.stderr.strip().startswith("error: sim-drives needs a bus other processes share")
     assert "Traceback" not in done.stderr
