@@ -13,7 +13,9 @@ run's length), closed loop (computed torque, eq 6.3):
    the recording `armdrive stream` makes by default (MCAP, its writer process; the
    recording issue's cost in the loop);
 2. armdrive across processes: `armdrive bus serve` and `armdrive sim-drives` in their own
-   processes, this process streaming through the relay;
+   processes, this process streaming through the relay; then, on the same connection, the
+   relay cycle's system calls alone (:func:`relay_floor`: what any loop through the relay
+   pays here, so that the rest of the row's CPU is armdrive's Python work);
 3. the anchor: the same SYNC + RPDO/TPDO cycle driven with the ``canopen`` library (a
    canopen ``Network`` and ``RemoteNode`` per drive, its PDO maps written to the simulated
    drives over SDO, ``sleep`` to each deadline, the same control law), against the same
@@ -108,6 +110,51 @@ def bare_loop(seconds: float, rate: float = 1000.0) -> dict[str, float]:
             late[k] = time.monotonic() - deadline
         cpu = time.thread_time() - cpu
     return {**_figures(late, period, cpu / cycles, cpu / cycles), "completed": 1.0}
+
+
+def relay_floor(bus: Any, seconds: float, rate: float = 1000.0) -> dict[str, float]:
+    """The relay cycle's system calls alone: what any loop through the relay pays here. A
+    Python loop that sleeps to each deadline, reads its thread's CPU clock, takes what is
+    waiting on the socket in one read, and writes two RPDO1s and a SYNC in one write (the
+    frames of armdrive's cycle, pre-formatted), with tcp_tune's quick-ACK re-arm after the
+    read and the write: armdrive's relay cycle without its Python work. The drives (NMT
+    started again, after the run before this one stopped them) answer each SYNC with their
+    TPDO1s. Returns CPU per cycle and the bytes read a cycle."""
+    import socket
+
+    from drives.socketcand_client import SocketcandConnection
+    from drives.timing import realtime, tighten_timer_slack
+
+    connection = SocketcandConnection.of(bus)
+    if connection is None:
+        raise RuntimeError("the relay floor needs python-can's socketcand client")
+    sock = connection.sock
+    quick_ack = socket.TCP_QUICKACK
+    sock.sendall(b"< send 000 2 01 00 >")  # NMT start, every node: PDOs on SYNC again
+    # example_3a's RPDO1s (controlword + torque, controlword + velocity; the controlword
+    # 0, disable voltage: the drives stay disabled) and SYNC
+    cycle_frames = b"< send 201 4 00 00 00 00 >< send 202 6 00 00 00 00 00 00 >< send 080 0  >"
+    period = 1.0 / rate
+    cycles = int(seconds * rate)
+    read = 0
+    tighten_timer_slack()
+    with realtime(50):
+        cpu = time.thread_time()
+        start = time.monotonic() + period
+        for k in range(cycles):
+            pause = start + k * period - time.monotonic()
+            if pause > 0:
+                time.sleep(pause)
+            time.thread_time()
+            try:  # noqa: SIM105 (contextlib.suppress would add its calls to the floor)
+                read += len(sock.recv(65536, socket.MSG_DONTWAIT))
+            except BlockingIOError:
+                pass
+            sock.setsockopt(socket.IPPROTO_TCP, quick_ack, 1)
+            sock.sendall(cycle_frames)
+            sock.setsockopt(socket.IPPROTO_TCP, quick_ack, 1)
+        cpu = time.thread_time() - cpu
+    return {"cpu_loop": cpu / cycles, "bytes_read": read / cycles}
 
 
 def cold_start(robot: Robot, samples: int = 2000) -> dict[str, float]:
@@ -454,6 +501,15 @@ def main() -> None:
         try:
             bus = relay.bus()
             row(label, loop(robot, bus))
+            if loop is ours:
+                calls = relay_floor(bus, min(args.seconds, 10.0))
+                print(
+                    "    the relay cycle's system calls alone (sleep, CPU clock, one read of "
+                    f"{calls['bytes_read']:.0f} bytes a cycle, one write of the cycle's three "
+                    f"frames, two quick-ACK re-arms): {calls['cpu_loop'] * 1e6:.0f} us of CPU "
+                    f"a cycle; armdrive's Python work on top: "
+                    f"{(rows[label]['cpu_loop'] - calls['cpu_loop']) * 1e6:.0f} us"
+                )
             bus.shutdown()
         finally:
             relay.close()
