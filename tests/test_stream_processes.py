@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import json
+import os
+import pty
 import re
 import subprocess
 from collections.abc import Iterator
@@ -135,3 +137,35 @@ def test_a_stream_whose_drives_never_answer_stops_at_start_up_and_claims_no_trac
     document = json.loads(replayed.stdout)
     assert document["cycles"] == 0 and document["within_bound"] == [None, None]
     assert document["recorded_summary"]["within_bound"] == [None, None]
+
+
+def test_a_terminal_sees_a_live_status_line_and_a_pipe_does_not() -> None:
+    config = str(CONFIGS / "example_3a.yaml")
+    leader, follower = pty.openpty()
+    try:
+        process = subprocess.Popen(
+            armdrive("stream", config, "--no-record"),
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=follower,
+        )
+        os.close(follower)
+        seen = b""
+        while True:
+            try:
+                chunk = os.read(leader, 4096)
+            except OSError:  # the terminal closed: the run is over
+                break
+            if not chunk:
+                break
+            seen += chunk
+        assert process.wait(timeout=TIMEOUT) == 0
+    finally:
+        os.close(leader)
+    updates = re.findall(rb"\rcycle (\d+)  t +([\d.]+)/([\d.]+) s  max \|e\| +[\d.]+ deg", seen)
+    assert len(updates) >= 2, seen[-500:]  # updated while it ran, not once at the end
+    cycles = [int(cycle) for cycle, _, _ in updates]
+    assert cycles == sorted(cycles) and cycles[-1] > cycles[0]
+    assert float(updates[-1][2]) == pytest.approx(2.0, abs=0.01)  # the move's duration
+    piped = run("stream", config, "--no-record")  # stderr a pipe: no status line in it
+    assert piped.returncode == 0 and "\rcycle" not in piped.stderr
