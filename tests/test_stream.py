@@ -291,6 +291,31 @@ def test_an_emcy_stops_every_drive_within_two_cycles() -> None:
     assert zero_reference_before(watch, rpdo_id(1, 1), stop_time(watch, "cia402", 1))
 
 
+def test_a_joint_outside_its_position_limits_stops_every_drive_within_two_cycles() -> None:
+    bot = robot("example_3a", patient=True)
+    limits = bot.joints[0].limits.position
+    assert limits is not None
+    upper = limits[1]
+    knocked: list[float] = []
+
+    def inject(embedded: EmbeddedBus, watch: Watch) -> None:
+        drives = embedded.drives
+
+        def knock() -> None:  # the arm pushed past the shoulder's upper limit
+            with drives._lock:
+                drives.state.q[0, 0] = upper + math.radians(5.0)
+                knocked.append(drives.network.clock())
+
+        after(embedded, 0.4, knock)
+
+    summary, watch = run_with_fault(bot, inject)
+    assert summary.faults, "the run went on past the limit"
+    reason = summary.faults[0].reason
+    assert reason.startswith("shoulder: position 17") and "outside its limits" in reason
+    assert "[-170, 170] deg" in reason
+    assert_stopped_every_drive(bot, watch, knocked[0])
+
+
 def test_a_lost_heartbeat_stops_the_run() -> None:
     bot = robot("example_3a", patient=True)
 
