@@ -169,3 +169,16 @@ def test_a_terminal_sees_a_live_status_line_and_a_pipe_does_not() -> None:
     assert float(updates[-1][2]) == pytest.approx(2.0, abs=0.01)  # the move's duration
     piped = run("stream", config, "--no-record")  # stderr a pipe: no status line in it
     assert piped.returncode == 0 and "\rcycle" not in piped.stderr
+
+
+def test_rate_sets_the_cycle_rate_and_a_rate_that_is_no_rate_is_one_line_and_exit_2() -> None:
+    config = str(CONFIGS / "example_3a.yaml")
+    done = run("stream", config, "--rate", "500", "--json", "--no-record")
+    assert done.returncode == 0, done.stderr
+    document = json.loads(done.stdout)
+    # the config's 2 s move at 500 Hz instead of its 1 kHz: half the cycles
+    assert document["rate"] == 500.0 and document["planned_cycles"] == 1001
+    assert document["cycles"] == 1001 and document["faults"] == []
+    refused = run("stream", config, "--rate", "0")
+    assert refused.returncode == 2
+    assert refused.stderr.strip() == "error: --rate must be > 0 Hz, got 0"
