@@ -37,7 +37,6 @@ from drives.inprocess import unchecked_message
 _MAX_PARTIAL = 256
 _READ_SIZE = 65536  # bytes a read takes at most: over a thousand frames
 _QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)  # Linux only
-_NEW_MESSAGE = can.Message.__new__  # a message with no slot set (see unchecked_message)
 
 
 class SocketcandConnection:
@@ -124,7 +123,6 @@ class SocketcandConnection:
         if self._parse_frames(text):
             return
         waiting = self.waiting
-        channel = self.channel
         start = 0
         end = len(text)
         while start < end:
@@ -142,7 +140,7 @@ class SocketcandConnection:
                 break
             words = text[opening + 1 : closing].split()
             start = closing + 1
-            message = _frame(words, channel)
+            message = _frame(words, self.channel)
             if message is None:
                 self.garbled += 1
             else:
@@ -156,8 +154,9 @@ class SocketcandConnection:
     def _parse_frames(self, text: str) -> bool:
         """:meth:`_parse` of what a read of the relay holds: nothing but whole 11-bit frame
         elements with data, one after the other (``< frame ID SECONDS DATA >< frame ...``,
-        the data contiguous), taken from one split of the whole text. Returns False, having taken
-        nothing, for anything else, which :meth:`_parse` then takes element by element."""
+        the data contiguous), taken from one split of the whole text instead of a find, a
+        slice and a split per element. Returns False, having taken nothing, for anything
+        else, which :meth:`_parse` then takes element by element."""
         words = text.split()
         count = (len(words) - 1) // 5  # "<", then per element: frame ID SECONDS DATA ">" or "><"
         if (
@@ -170,8 +169,6 @@ class SocketcandConnection:
         ):
             return False
         frames = []
-        new_message = _NEW_MESSAGE
-        message_class = can.Message
         channel = self.channel
         for i in range(2, 5 * count, 5):
             ident = words[i]
@@ -183,22 +180,7 @@ class SocketcandConnection:
                 return False
             if len(ident) != 3 or can_id > 0x7FF or len(data) > 64:
                 return False
-            # as unchecked_message makes it, without two calls a frame (after each of the
-            # loop's sleeps, every call costs several times its warm price)
-            frame = new_message(message_class)
-            frame.timestamp = timestamp
-            frame.arbitration_id = can_id
-            frame.is_extended_id = False
-            frame.is_remote_frame = False
-            frame.is_error_frame = False
-            frame.channel = channel
-            frame.dlc = len(data)
-            frame.data = data
-            frame.is_fd = False
-            frame.is_rx = True
-            frame.bitrate_switch = False
-            frame.error_state_indicator = False
-            frames.append(frame)
+            frames.append(_received(timestamp, can_id, False, False, data, channel))
         self.waiting.extend(frames)
         self.partial = ""
         return True
@@ -221,6 +203,13 @@ def _frame(words: list[str], channel: Any) -> can.Message | None:
         can_id &= 0x1FFFFFFF  # without the error flag, as python-can's client reads it
     if len(data) > 64 or can_id > (0x1FFFFFFF if extended else 0x7FF):
         return None
+    return _received(timestamp, can_id, extended, error, data, channel)
+
+
+def _received(
+    timestamp: float, can_id: int, extended: bool, error: bool, data: bytearray, channel: Any
+) -> can.Message:
+    """A frame read from the stream, flagged as python-can's client flags them."""
     return unchecked_message(
         timestamp=timestamp,
         arbitration_id=can_id,
