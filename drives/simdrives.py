@@ -11,6 +11,11 @@ with the references the endpoints received:
 * otherwise (ODrive), the plant advances one period once every joint has received a new
   reference, and each endpoint then sends its cyclic feedback.
 
+A drive answers a boundary at once, as a real one samples at SYNC: the period the plant
+integrates next is stepped as soon as its references are latched (:meth:`look_ahead`),
+between boundaries, so that the answer waits on no integration. What that step assumed
+(one period, from this state, under these references) is checked when the boundary comes.
+
 Nothing here is mocked: the same frames a real drive would answer go on the bus. It runs
 in a thread beside the streaming loop (the embedded default of ``armdrive stream``) or in
 its own process (``armdrive sim-drives``), where the relay of ``armdrive bus serve`` joins
@@ -76,6 +81,10 @@ class SimulatedDrives:
         # (clock, periods) of the latest boundaries that moved the arm more than one period
         self.catch_ups: collections.deque[tuple[float, int]] = collections.deque(maxlen=1000)
         self._held = np.zeros((1, len(self.joints)))  # (runs, n): the plant's own shape
+        # The next period stepped ahead (look_ahead): the state it set out from, what that
+        # state's q, qd and stalled and the references were then, and the state a period
+        # on; or None.
+        self._ahead: tuple[PlantState, tuple[bytes, ...], PlantState] | None = None
         self._seen = [0] * len(self.joints)
         self._ratios = [float(joint.spec.gear.ratio) for joint in self.joints]
         # One encoder count, motor side.
@@ -106,6 +115,7 @@ class SimulatedDrives:
             for endpoint in self.endpoints:
                 endpoint.sample()
         self.latch()
+        self.look_ahead()
 
     def advance(self) -> None:
         """Move the arm from the last boundary to now with the held references (zero-order
@@ -127,7 +137,7 @@ class SimulatedDrives:
         if periods > 1:
             self.catch_ups.append((now, periods))
         for _ in range(periods):
-            self.state = self.plant.step(self.state, self._held, period)
+            self.state = self._stepped()
         self._expected += periods * period
         self._expected += 0.2 * (now - (self._expected - period))
         if any(joint.faults.stall for joint in self.joints):
@@ -141,6 +151,32 @@ class SimulatedDrives:
         for i, joint in enumerate(self.joints):
             held[i] = joint.reference if joint.enabled and not joint.faulted else 0.0
 
+    def look_ahead(self) -> None:
+        """Step the period that follows now (under the references just latched), so that
+        the next boundary only has to take it: :meth:`_stepped`."""
+        state = self.state
+        ahead = self.plant.step(state, self._held, self.period)
+        self._ahead = (state, self._premises(state), ahead)
+
+    def _premises(self, state: PlantState) -> tuple[bytes, ...]:
+        """What a step from ``state`` depends on that can change in place, bit for bit."""
+        return (
+            state.q.tobytes(),
+            state.qd.tobytes(),
+            state.stalled.tobytes(),
+            self._held.tobytes(),
+        )
+
+    def _stepped(self) -> PlantState:
+        """The state one period on from :attr:`state` under the held references: the one
+        :meth:`look_ahead` stepped if it set out from this state (not since moved, by a
+        stall or by a test) under these references, else stepped now."""
+        ahead, self._ahead = self._ahead, None
+        state = self.state
+        if ahead is not None and ahead[0] is state and ahead[1] == self._premises(state):
+            return ahead[2]
+        return self.plant.step(state, self._held, self.period)
+
     def step(self) -> None:
         """One boundary of an unclocked protocol (ODrive): move, report, take hold."""
         self.advance()
@@ -148,6 +184,7 @@ class SimulatedDrives:
             for endpoint in self.endpoints:
                 endpoint.after_step()
         self.latch()
+        self.look_ahead()
 
     def _force_stall(self) -> None:
         """Injected stall: the stepper stops where it is while its drive counts on."""
