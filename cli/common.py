@@ -79,16 +79,23 @@ def emit_json(document: dict[str, Any]) -> None:
 def print_table(
     title: str, columns: Sequence[str], rows: Sequence[Sequence[str]], caption: str | None = None
 ) -> None:
-    """A table for people (rich), right-aligning every column but the first."""
+    """A table for people (rich), right-aligning every column but the first; the title
+    above it and the caption below as lines of their own, wrapped (on a terminal) to its
+    width, not to the table's narrower one, and not at all into a pipe or a file."""
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=title, caption=caption, title_justify="left", caption_justify="left")
+    table = Table()
     for index, name in enumerate(columns):
         table.add_column(name, justify="left" if index == 0 else "right")
     for row in rows:
         table.add_row(*row)
-    Console().print(table)
+    console = Console()
+    wrap = not console.is_terminal
+    console.print(title, soft_wrap=wrap, highlight=False)
+    console.print(table)
+    if caption:
+        console.print(caption, soft_wrap=wrap, highlight=False)
 
 
 def missed_causes(late_wakes: int, preempted: int, overruns: int, late_feedback: int) -> str:

@@ -170,7 +170,7 @@ def _report(summary: StreamSummary, json_output: bool) -> None:
             name,
             f"{math.degrees(err):.4f}" if ran else "-",
             f"{math.degrees(bound):.4f}",
-            ("yes" if err <= bound else "NO") if ran else "-",
+            ("yes" if err <= bound else "[bold red]NO[/]") if ran else "-",
         ]
         for name, err, bound in zip(summary.joints, summary.max_error, summary.bound, strict=True)
     ]

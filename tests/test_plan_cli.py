@@ -126,3 +126,17 @@ def test_plan_as_a_real_subprocess(tmp_path: Path) -> None:
     assert bad.returncode == 2
     assert bad.stderr.strip().endswith("none.yaml: no such file")
     assert "Traceback" not in bad.stderr
+
+
+def test_a_table_title_and_caption_longer_than_the_table_are_one_line_each_in_a_pipe(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from cli.common import print_table
+
+    title = "arm: closed loop, 2001/2001 cycles at 1000 Hz, 0 missed deadlines " + "x" * 80
+    caption = "lateness p50 21 us, p99 43 us, longest wake-up delay 130 us; " + "y" * 80
+    print_table(title, ["joint", "error"], [["shoulder", "[bold red]NO[/]"]], caption=caption)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == title
+    assert lines[-1] == caption
+    assert any("shoulder" in line and "NO" in line and "[" not in line for line in lines)
