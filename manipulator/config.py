@@ -2,8 +2,11 @@
 
 Every problem becomes one line naming the YAML path and line number, for example
 ``joints[1].gear.ratio (line 23): must be > 0, got -20``; a near-miss key gets a
-"did you mean". Problems are reported together, one line each: first every problem of
-structure, type and range; once those are gone, the rules that relate several values.
+"did you mean". Problems are reported together, one line each: every problem of structure,
+type and range, and the rules that relate several values. Where the file as a whole does
+not validate, those rules are judged on what does: every link and joint, and the
+``control:`` section, that validates on its own (the rules over the trajectory and the
+simulation need the whole file).
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import math
 import types
 import typing
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -244,50 +248,136 @@ def _pydantic_problems(exc: ValidationError, data: Any, lines: _LineMap) -> list
     return lines_out
 
 
-def _consistency_problems(spec: schema.RobotSpec) -> Iterator[tuple[PathKey, str]]:
+@dataclass(frozen=True)
+class _Parts:
+    """What the rules relating several values are judged on, by index in the file: the
+    links, the joints, and each joint's name and drive (which the rules between joints
+    compare); how many links and joints the file lists; the ``control:`` section; the
+    whole spec. Where the file did not validate, only the parts that validate alone."""
+
+    links: dict[int, schema.LinkSpec]
+    n_links: int | None  # None: the file has no list of links
+    joints: dict[int, schema.JointSpec]
+    names: dict[int, str]
+    drives: dict[int, schema.DriveSpec]
+    n_joints: int | None
+    control: schema.ControlSpec | None
+    spec: schema.RobotSpec | None
+
+    @classmethod
+    def of(cls, spec: schema.RobotSpec) -> _Parts:
+        joints = dict(enumerate(spec.joints))
+        return cls(
+            dict(enumerate(spec.links)),
+            len(spec.links),
+            joints,
+            {index: joint.name for index, joint in joints.items()},
+            {index: joint.drive for index, joint in joints.items()},
+            len(spec.joints),
+            spec.control,
+            spec,
+        )
+
+    @classmethod
+    def valid_in(cls, data: dict[str, Any]) -> _Parts:
+        """The parts of ``data`` (a file that did not validate) that validate alone."""
+        links = data.get("links")
+        joints = data.get("joints")
+        if not isinstance(joints, list):
+            joints = None
+        names: dict[int, str] = {}
+        drives: dict[int, schema.DriveSpec] = {}
+        for index, joint in enumerate(joints or ()):
+            if isinstance(joint, dict):
+                name = joint.get("name")
+                if isinstance(name, str) and name:
+                    names[index] = name
+                drive = _valid(joint.get("drive"), schema.DriveSpec)
+                if drive is not None:
+                    drives[index] = drive
+        return cls(
+            _valid_items(links, schema.LinkSpec),
+            len(links) if isinstance(links, list) else None,
+            _valid_items(joints, schema.JointSpec),
+            names,
+            drives,
+            len(joints) if joints is not None else None,
+            _valid(data.get("control"), schema.ControlSpec),
+            None,
+        )
+
+
+def _valid(value: Any, model: type[Any]) -> Any:
+    """``value`` validated as ``model``, or None where it does not validate."""
+    try:
+        return model.model_validate(value)
+    except ValidationError:
+        return None
+
+
+def _valid_items(values: Any, model: type[Any]) -> dict[int, Any]:
+    """The items of a list that validate as ``model``, by index."""
+    if not isinstance(values, list):
+        return {}
+    items = {index: _valid(value, model) for index, value in enumerate(values)}
+    return {index: item for index, item in items.items() if item is not None}
+
+
+def _consistency_problems(parts: _Parts) -> Iterator[tuple[PathKey, str]]:
     """Rules that relate several values; each yields (YAML path, message)."""
-    n_links = len(spec.links)
-    for index, link in enumerate(spec.links):
+    for index, link in parts.links.items():
         if link.com > link.length:
             yield (
                 ("links", index, "com"),
                 (f"centre of mass lies beyond the link: {link.com:g} m > length {link.length:g} m"),
             )
-    if len(spec.joints) != n_links:
-        word = "fewer" if len(spec.joints) < n_links else "more"
+    n_links, n_joints = parts.n_links, parts.n_joints
+    if n_links is None or n_joints is None:
+        return  # the per-joint lists cannot be judged until there is one joint per link
+    if n_joints != n_links:
+        word = "fewer" if n_joints < n_links else "more"
         yield (
             ("joints",),
             (
-                f"{word} joints than links: {_count(len(spec.joints), 'joint')} for "
+                f"{word} joints than links: {_count(n_joints, 'joint')} for "
                 f"{_count(n_links, 'link')} (one joint per link)"
             ),
         )
-        return  # the per-joint lists cannot be judged until there is one joint per link
+        return
     names: dict[str, int] = {}
     nodes: dict[tuple[str, int], int] = {}
-    for index, joint in enumerate(spec.joints):
-        if joint.name in names:
-            yield (
-                ("joints", index, "name"),
-                (f"duplicate joint name '{joint.name}' (also joints[{names[joint.name]}])"),
-            )
-        names.setdefault(joint.name, index)
-        yield from _joint_problems(index, joint)
-        node = (joint.drive.protocol, joint.drive.node_id)
-        if node in nodes:
-            yield (
-                ("joints", index, "drive", "node_id"),
-                (f"node id {joint.drive.node_id} is already used by joints[{nodes[node]}]"),
-            )
-        nodes.setdefault(node, index)
-    yield from _trajectory_problems(spec)
-    yield from _simulation_problems(spec)
+    for index in range(n_joints):
+        name = parts.names.get(index)
+        if name is not None:
+            if name in names:
+                yield (
+                    ("joints", index, "name"),
+                    (f"duplicate joint name '{name}' (also joints[{names[name]}])"),
+                )
+            names.setdefault(name, index)
+        joint = parts.joints.get(index)
+        if joint is not None:
+            yield from _joint_problems(index, joint)
+        drive = parts.drives.get(index)
+        if drive is not None:
+            node = (drive.protocol, drive.node_id)
+            if node in nodes:
+                yield (
+                    ("joints", index, "drive", "node_id"),
+                    (f"node id {drive.node_id} is already used by joints[{nodes[node]}]"),
+                )
+            nodes.setdefault(node, index)
+    if parts.spec is not None:
+        yield from _trajectory_problems(parts.spec)
+        yield from _simulation_problems(parts.spec)
+    if parts.control is None:
+        return
     for key in ("kp", "kv", "torque_disturbance", "tolerance"):
-        values = getattr(spec.control, key)
-        if values is not None and len(values) != len(spec.joints):
+        values = getattr(parts.control, key)
+        if values is not None and len(values) != n_joints:
             yield (
                 ("control", key),
-                (f"needs one value per joint ({len(spec.joints)}), got {len(values)}"),
+                (f"needs one value per joint ({n_joints}), got {len(values)}"),
             )
 
 
@@ -522,9 +612,15 @@ def parse_spec(text: str, source: str | None = None) -> schema.RobotSpec:
     try:
         spec = schema.RobotSpec.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(problems + _pydantic_problems(exc, data, lines), source=source) from None
+        problems += _pydantic_problems(exc, data, lines)
+        problems += [
+            f"{_where(path, lines)}: {message}"
+            for path, message in _consistency_problems(_Parts.valid_in(data))
+        ]
+        raise ConfigError(problems, source=source) from None
     problems += [
-        f"{_where(path, lines)}: {message}" for path, message in _consistency_problems(spec)
+        f"{_where(path, lines)}: {message}"
+        for path, message in _consistency_problems(_Parts.of(spec))
     ]
     if problems:
         raise ConfigError(problems, source=source)

@@ -470,10 +470,6 @@ def test_every_consistency_problem_is_reported_one_line_each() -> None:
     assert any(line.startswith("bad.yaml: joints[1].limits.position (line 34): ") for line in lines)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="consistency rules run only once the schema validates, so a schema problem hides them",
-)
 def test_schema_and_consistency_problems_are_reported_together() -> None:
     text = edited("node_id: 2", "node_id: 1", edited("ratio: 20,", "ratio: -20,"))
     lines = str(problems_of(text)).splitlines()
@@ -482,6 +478,27 @@ def test_schema_and_consistency_problems_are_reported_together() -> None:
         "bad.yaml: joints[1].drive.node_id (line 44): node id 1 is already used by joints[0]"
     )
     assert node_line in lines
+
+
+def test_a_schema_problem_elsewhere_hides_no_rule_on_the_parts_that_validate() -> None:
+    text = example_text()
+    for old, new in [
+        ("com: 0.15 m", "com: 0.45 m"),
+        ("node_id: 2", "node_id: 1"),
+        ("kp: [400, 400]", "kp: [400]"),
+        ("ratio: 20,", "ratio: 20, colour: red,"),
+    ]:
+        text = edited(old, new, text)
+    lines = str(problems_of(text)).splitlines()
+    assert sorted(lines) == sorted(
+        [
+            "bad.yaml: joints[1].gear.colour (line 35): unknown key 'colour'",
+            "bad.yaml: links[1].com (line 17): centre of mass lies beyond the link: "
+            "0.45 m > length 0.3 m",
+            "bad.yaml: joints[1].drive.node_id (line 44): node id 1 is already used by joints[0]",
+            "bad.yaml: control.kp (line 54): needs one value per joint (2), got 1",
+        ]
+    )
 
 
 # --- problems whose message is not settled ------------------------------------------------
