@@ -333,7 +333,7 @@ def _consistency_problems(parts: _Parts) -> Iterator[tuple[PathKey, str]]:
             )
     n_links, n_joints = parts.n_links, parts.n_joints
     if n_links is None or n_joints is None:
-        return  # the per-joint lists cannot be judged until there is one joint per link
+        return  # no list of links or of joints to count (the schema's problem)
     if n_joints != n_links:
         word = "fewer" if n_joints < n_links else "more"
         yield (
@@ -343,7 +343,7 @@ def _consistency_problems(parts: _Parts) -> Iterator[tuple[PathKey, str]]:
                 f"{_count(n_links, 'link')} (one joint per link)"
             ),
         )
-        return
+        return  # the per-joint lists cannot be judged until there is one joint per link
     names: dict[str, int] = {}
     nodes: dict[tuple[str, int], int] = {}
     for index in range(n_joints):
