@@ -98,6 +98,12 @@ def print_table(
         console.print(caption, soft_wrap=wrap, highlight=False)
 
 
+def within_cell(within: bool | None) -> str:
+    """A table's "within the bound" cell: yes, NO in bold red, or - where nothing was
+    measured (a run with no cycle)."""
+    return "-" if within is None else "yes" if within else "[bold red]NO[/]"
+
+
 def missed_causes(late_wakes: int, preempted: int, overruns: int, late_feedback: int) -> str:
     """What missed deadlines were lost to, for a summary's title: e.g. `` (2 late wake-ups,
     1 overrun)``; empty when none was missed."""

@@ -26,6 +26,7 @@ from cli.common import (
     handled,
     missed_causes,
     print_table,
+    within_cell,
 )
 
 if TYPE_CHECKING:
@@ -210,10 +211,6 @@ def _deg(value: float | None) -> str:
     return "-" if value is None or not math.isfinite(value) else f"{math.degrees(value):.4f}"
 
 
-def _verdict(within: bool | None) -> str:
-    return "-" if within is None else "yes" if within else "[bold red]NO[/]"
-
-
 def _pair(peak: float | None, limit: float | None, scale: float = 1.0, digits: int = 3) -> str:
     def shown(value: float | None) -> str:
         if value is None or not math.isfinite(value):
@@ -246,7 +243,7 @@ def print_summary(summary: ReplaySummary) -> None:
             joint.name,
             _deg(joint.max_error),
             _deg(joint.bound),
-            _verdict(joint.within_bound),
+            within_cell(joint.within_bound),
             _pair(joint.peak_torque, joint.torque_limit),
             _pair(joint.peak_current, joint.current_limit),
             _pair(joint.peak_speed, joint.speed_limit, rpm),

@@ -26,6 +26,7 @@ from cli.common import (
     handled,
     missed_causes,
     print_table,
+    within_cell,
 )
 
 if TYPE_CHECKING:
@@ -170,7 +171,7 @@ def _report(summary: StreamSummary, json_output: bool) -> None:
             name,
             f"{math.degrees(err):.4f}" if ran else "-",
             f"{math.degrees(bound):.4f}",
-            ("yes" if err <= bound else "[bold red]NO[/]") if ran else "-",
+            within_cell(err <= bound if ran else None),
         ]
         for name, err, bound in zip(summary.joints, summary.max_error, summary.bound, strict=True)
     ]
