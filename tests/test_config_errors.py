@@ -33,6 +33,14 @@ def edited(old: str, new: str, text: str | None = None) -> str:
     return text.replace(old, new)
 
 
+def edited_all(*edits: tuple[str, str]) -> str:
+    """The example's text with every ``(old, new)`` edit of :func:`edited` made in turn."""
+    text = example_text()
+    for old, new in edits:
+        text = edited(old, new, text)
+    return text
+
+
 def problems_of(text: str) -> ConfigError:
     with pytest.raises(ConfigError) as excinfo:
         robot_from_text(text, source="bad.yaml")
@@ -429,15 +437,13 @@ def test_misspelt_required_key_suggests_the_right_one() -> None:
 
 
 def test_every_schema_problem_is_reported_one_line_each() -> None:
-    text = example_text()
-    for old, new in [
+    text = edited_all(
         ("mass: 3.0 kg", "mass: -3.0 kg"),
         ("ratio: 20,", "ratio: -20,"),
         ("efficiency: 0.85", "efficiency: 1.2"),
         ("  elbow: up\n", "  elbow: up\n  colour: blue\n"),
         ("  duration: 2 s\n", "  duration: 2 s\n  duration: 3 s\n"),
-    ]:
-        text = edited(old, new, text)
+    )
     lines = str(problems_of(text)).splitlines()
     assert sorted(lines) == sorted(
         [
@@ -451,14 +457,12 @@ def test_every_schema_problem_is_reported_one_line_each() -> None:
 
 
 def test_every_consistency_problem_is_reported_one_line_each() -> None:
-    text = example_text()
-    for old, new in [
+    text = edited_all(
         ("com: 0.15 m", "com: 0.45 m"),
         ("position: [-160 deg, 160 deg]", "position: [160 deg, -160 deg]"),
         ("node_id: 2", "node_id: 1"),
         ("kp: [400, 400]", "kp: [400]"),
-    ]:
-        text = edited(old, new, text)
+    )
     lines = str(problems_of(text)).splitlines()
     assert len(lines) == 4
     assert set(lines) >= {
@@ -481,14 +485,12 @@ def test_schema_and_consistency_problems_are_reported_together() -> None:
 
 
 def test_a_schema_problem_elsewhere_hides_no_rule_on_the_parts_that_validate() -> None:
-    text = example_text()
-    for old, new in [
+    text = edited_all(
         ("com: 0.15 m", "com: 0.45 m"),
         ("node_id: 2", "node_id: 1"),
         ("kp: [400, 400]", "kp: [400]"),
         ("ratio: 20,", "ratio: 20, colour: red,"),
-    ]:
-        text = edited(old, new, text)
+    )
     lines = str(problems_of(text)).splitlines()
     assert sorted(lines) == sorted(
         [
