@@ -15,7 +15,9 @@ run's length), closed loop (computed torque, eq 6.3):
 2. armdrive across processes: `armdrive bus serve` and `armdrive sim-drives` in their own
    processes, this process streaming through the relay; then, on the same connection, the
    relay cycle's system calls alone (:func:`relay_floor`: what any loop through the relay
-   pays here, so that the rest of the row's CPU is armdrive's Python work);
+   pays here, so that the rest of the row's CPU is armdrive's Python work), and the cycle's
+   essential work alone as flat Python (:func:`relay_essentials`: what a loop written for
+   this one arm pays here, so that the rest is the cost of armdrive's structure);
 3. the anchor: the same SYNC + RPDO/TPDO cycle driven with the ``canopen`` library (a
    canopen ``Network`` and ``RemoteNode`` per drive, its PDO maps written to the simulated
    drives over SDO, ``sleep`` to each deadline, the same control law), against the same
@@ -155,6 +157,169 @@ def relay_floor(bus: Any, seconds: float, rate: float = 1000.0) -> dict[str, flo
             sock.setsockopt(socket.IPPROTO_TCP, quick_ack, 1)
         cpu = time.thread_time() - cpu
     return {"cpu_loop": cpu / cycles, "bytes_read": read / cycles}
+
+
+def relay_essentials(bus: Any, robot: Robot, seconds: float, rate: float = 1000.0) -> float:
+    """The cycle's essential work alone, as flat Python on the relay: what a loop written
+    for this one arm, with no structure of its own, pays here. :func:`relay_floor`'s system
+    calls, and between them the work every cycle of armdrive's must do: the read parsed
+    from one split (armdrive's own parse of a relay read), each frame decoded by its id
+    (TPDO1 into theta and omega through the drive units and the gear, TPDO2's statusword
+    for a fault, heartbeats stamped), the supervisor's rules per joint (position limits,
+    the tracking error against the stream's limit, stale feedback, fault, heartbeat age),
+    the cycle's lateness and missed count, eq (6.3) and the motor references (armdrive's
+    ComputedTorque and MotorReferences), and the two RPDO1s packed, formatted and sent with
+    the SYNC. No Message objects, no routing tables, no drive objects, no recording.
+    Returns its CPU per cycle (s)."""
+    import socket
+
+    from drives.canopen_frames import (
+        RPDO1_TORQUE,
+        RPDO1_VELOCITY,
+        STATUSWORD_FAULT,
+        TPDO1,
+        TPDO2,
+        heartbeat_id,
+        rpdo_id,
+        tpdo_id,
+    )
+    from drives.cia402_drive import _rated_torque
+    from drives.socketcand_client import SocketcandConnection
+    from drives.timing import realtime, tighten_timer_slack
+    from manipulator.control import ComputedTorque, MotorReferences, ScalarDynamics
+    from manipulator.error_bound import critical_damping, tracking_error_bound
+    from manipulator.trajectory import plan
+
+    connection = SocketcandConnection.of(bus)
+    if connection is None:
+        raise RuntimeError("the flat loop needs python-can's socketcand client")
+    sock = connection.sock
+    quick_ack = socket.TCP_QUICKACK
+    sock.sendall(b"< send 000 2 01 00 >")  # NMT start, every node: PDOs on SYNC again
+    trajectory = plan(robot)
+    spec = robot.spec
+    kp = list(spec.control.kp)
+    kv = [float(v) for v in critical_damping(kp)]
+    law = ComputedTorque(ScalarDynamics(robot.arm.parameters), kp, kv)
+    references = MotorReferences(robot.joints, spec.simulation.friction.smoothing)
+    bound = tracking_error_bound(
+        robot.arm, trajectory.q, kp, kv, spec.control.torque_disturbance, spec.control.tolerance
+    )
+    error_limit = [float(b) * spec.stream.error_bound_multiple for b in bound.bound]
+    joints = robot.joints
+    n = len(joints)
+    lowest = [j.limits.position[0] if j.limits.position else -math.inf for j in joints]
+    highest = [j.limits.position[1] if j.limits.position else math.inf for j in joints]
+    # per joint: rad per count and rad/s per velocity unit at the joint; the reference's
+    # scale (per mille of rated torque per N*m, or velocity units per rad/s), as armdrive's
+    position_scale, velocity_scale, reference_scale, velocity_joint = [], [], [], []
+    for joint in joints:
+        drive, ratio = joint.drive, joint.gear.ratio
+        per_second = (
+            drive.encoder_counts if drive.velocity_factor is None else drive.velocity_factor
+        )
+        position_scale.append(2 * math.pi / drive.encoder_counts / ratio)
+        velocity_scale.append(2 * math.pi / per_second / ratio)
+        velocity_joint.append(drive.reference == "velocity")
+        if drive.reference == "velocity":
+            reference_scale.append(per_second / (2 * math.pi))
+        else:
+            # 0x6076 as armdrive reads it from the simulated drive when the config has none
+            reference_scale.append(1000.0 / _rated_torque(joint))
+    nodes = [joint.drive.node_id for joint in joints]
+    tpdo1 = {f"{tpdo_id(1, node):03X}": i for i, node in enumerate(nodes)}
+    tpdo2 = {f"{tpdo_id(2, node):03X}": i for i, node in enumerate(nodes)}
+    heartbeats = {f"{heartbeat_id(node):03X}": i for i, node in enumerate(nodes)}
+    unpack_tpdo1 = TPDO1.codec.unpack
+    unpack_tpdo2 = TPDO2.codec.unpack
+    packs = [(RPDO1_VELOCITY if v else RPDO1_TORQUE).codec.pack for v in velocity_joint]
+    heads = [
+        f"< send {rpdo_id(1, node):03X} {(RPDO1_VELOCITY if v else RPDO1_TORQUE).size:X} "
+        for node, v in zip(nodes, velocity_joint, strict=True)
+    ]
+    plan_q, plan_qd, plan_qdd = (a.tolist() for a in (trajectory.q, trajectory.qd, trajectory.qdd))
+    samples = len(plan_q)
+    theta, omega, updates = [0.0] * n, [0.0] * n, [0] * n
+    last_updates, stale, max_error = [0] * n, [0] * n, [0.0] * n
+    heartbeat, faulted = [time.monotonic()] * n, [False] * n
+    acceleration_before = [0.0] * n
+    period = 1.0 / rate
+    cycles = int(seconds * rate)
+    lateness = np.empty(cycles)
+    missed = 0
+    broken = 0
+    tighten_timer_slack()
+    with realtime(50):
+        cpu = time.thread_time()
+        start = time.monotonic() + period
+        for k in range(cycles):
+            deadline = start + k * period
+            pause = deadline - time.monotonic()
+            if pause > 0:
+                time.sleep(pause)
+            now = time.monotonic()
+            late = now - deadline
+            lateness[k] = late
+            if late > period:
+                missed += 1
+            time.thread_time()
+            try:
+                chunk = sock.recv(65536, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                chunk = b""
+            sock.setsockopt(socket.IPPROTO_TCP, quick_ack, 1)
+            words = chunk.decode("ascii", "replace").split()
+            for w in range(2, len(words) - 2, 5):
+                ident = words[w]
+                i = tpdo1.get(ident)
+                if i is not None:
+                    counts, units = unpack_tpdo1(bytes.fromhex(words[w + 2]))
+                    theta[i] = counts * position_scale[i]
+                    omega[i] = units * velocity_scale[i]
+                    updates[i] += 1
+                    continue
+                i = tpdo2.get(ident)
+                if i is not None:
+                    statusword, _ = unpack_tpdo2(bytes.fromhex(words[w + 2]))
+                    faulted[i] = bool(statusword & STATUSWORD_FAULT)
+                    continue
+                i = heartbeats.get(ident)
+                if i is not None:
+                    heartbeat[i] = now
+            j = k % samples
+            q_d = plan_q[j]
+            for i in range(n):
+                error = q_d[i] - theta[i]
+                if abs(error) > max_error[i]:
+                    max_error[i] = abs(error)
+                if not lowest[i] <= theta[i] <= highest[i] or abs(error) > error_limit[i]:
+                    broken += 1
+                if updates[i] == last_updates[i]:
+                    stale[i] += 1
+                else:
+                    stale[i] = 0
+                    last_updates[i] = updates[i]
+                if faulted[i] or now - heartbeat[i] > 1.0 or stale[i] > 3:
+                    broken += 1
+            torque, acceleration, speeds = law(
+                plan_qdd[j], plan_qd[j], q_d, theta, omega, acceleration_before, period
+            )
+            acceleration_before = acceleration
+            text = ""
+            for i in range(n):
+                if velocity_joint[i]:
+                    value = references.motor_velocity(i, plan_qd[j][i]) * reference_scale[i]
+                    data = packs[i](0, max(-(2**31), min(2**31 - 1, round(value))))
+                else:
+                    value = references.motor_torque(i, torque[i], speeds[i], acceleration[i])
+                    data = packs[i](0, max(-32768, min(32767, round(value * reference_scale[i]))))
+                text += f"{heads[i]}{data.hex(' ')} >"
+            sock.sendall(f"{text}< send 080 0  >".encode("ascii"))
+            sock.setsockopt(socket.IPPROTO_TCP, quick_ack, 1)
+        cpu = time.thread_time() - cpu
+    if not all(updates):
+        raise RuntimeError(f"the flat loop got no feedback from some drive: {updates}")
+    return cpu / cycles
 
 
 def cold_start(robot: Robot, samples: int = 2000) -> dict[str, float]:
@@ -509,6 +674,13 @@ def main() -> None:
                     f"frames, two quick-ACK re-arms): {calls['cpu_loop'] * 1e6:.0f} us of CPU "
                     f"a cycle; armdrive's Python work on top: "
                     f"{(rows[label]['cpu_loop'] - calls['cpu_loop']) * 1e6:.0f} us"
+                )
+                flat = relay_essentials(bus, robot, min(args.seconds, 10.0))
+                print(
+                    "    the cycle's essential work alone, as flat Python (those system calls, "
+                    "the parse, the supervisor's rules, eq 6.3, the encoding; no structure): "
+                    f"{flat * 1e6:.0f} us of CPU a cycle; armdrive's structure on top: "
+                    f"{(rows[label]['cpu_loop'] - flat) * 1e6:.0f} us"
                 )
             bus.shutdown()
         finally:
