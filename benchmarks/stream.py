@@ -114,6 +114,19 @@ def bare_loop(seconds: float, rate: float = 1000.0) -> dict[str, float]:
     return {**_figures(late, period, cpu / cycles, cpu / cycles), "completed": 1.0}
 
 
+def _started_socket(bus: Any) -> Any:
+    """The socket of python-can's socketcand client on ``bus``, once an NMT start to every
+    node has gone out on it (the drives answer SYNC with their PDOs again, after the run
+    before stopped them)."""
+    from drives.socketcand_client import SocketcandConnection
+
+    connection = SocketcandConnection.of(bus)
+    if connection is None:
+        raise RuntimeError("a loop on the relay's socket needs python-can's socketcand client")
+    connection.sock.sendall(b"< send 000 2 01 00 >")
+    return connection.sock
+
+
 def relay_floor(bus: Any, seconds: float, rate: float = 1000.0) -> dict[str, float]:
     """The relay cycle's system calls alone: what any loop through the relay pays here. A
     Python loop that sleeps to each deadline, reads its thread's CPU clock, takes what is
@@ -124,15 +137,10 @@ def relay_floor(bus: Any, seconds: float, rate: float = 1000.0) -> dict[str, flo
     TPDO1s. Returns CPU per cycle and the bytes read a cycle."""
     import socket
 
-    from drives.socketcand_client import SocketcandConnection
     from drives.timing import realtime, tighten_timer_slack
 
-    connection = SocketcandConnection.of(bus)
-    if connection is None:
-        raise RuntimeError("the relay floor needs python-can's socketcand client")
-    sock = connection.sock
+    sock = _started_socket(bus)
     quick_ack = socket.TCP_QUICKACK
-    sock.sendall(b"< send 000 2 01 00 >")  # NMT start, every node: PDOs on SYNC again
     # example_3a's RPDO1s (controlword + torque, controlword + velocity; the controlword
     # 0, disable voltage: the drives stay disabled) and SYNC
     cycle_frames = b"< send 201 4 00 00 00 00 >< send 202 6 00 00 00 00 00 00 >< send 080 0  >"
@@ -184,18 +192,13 @@ def relay_essentials(bus: Any, robot: Robot, seconds: float, rate: float = 1000.
         tpdo_id,
     )
     from drives.cia402_drive import _rated_torque
-    from drives.socketcand_client import SocketcandConnection
     from drives.timing import realtime, tighten_timer_slack
     from manipulator.control import ComputedTorque, MotorReferences, ScalarDynamics
     from manipulator.error_bound import critical_damping, tracking_error_bound
     from manipulator.trajectory import plan
 
-    connection = SocketcandConnection.of(bus)
-    if connection is None:
-        raise RuntimeError("the flat loop needs python-can's socketcand client")
-    sock = connection.sock
+    sock = _started_socket(bus)
     quick_ack = socket.TCP_QUICKACK
-    sock.sendall(b"< send 000 2 01 00 >")  # NMT start, every node: PDOs on SYNC again
     trajectory = plan(robot)
     spec = robot.spec
     kp = list(spec.control.kp)
