@@ -230,6 +230,8 @@ def relay_essentials(bus: Any, robot: Robot, seconds: float, rate: float = 1000.
             # 0x6076 as armdrive reads it from the simulated drive when the config has none
             reference_scale.append(1000.0 / _rated_torque(joint))
     nodes = [joint.drive.node_id for joint in joints]
+    heartbeat_timeout = [joint.drive.heartbeat_timeout for joint in joints]
+    timeout = spec.stream.feedback_timeout_cycles
     tpdo1 = {f"{tpdo_id(1, node):03X}": i for i, node in enumerate(nodes)}
     tpdo2 = {f"{tpdo_id(2, node):03X}": i for i, node in enumerate(nodes)}
     heartbeats = {f"{heartbeat_id(node):03X}": i for i, node in enumerate(nodes)}
@@ -302,7 +304,7 @@ def relay_essentials(bus: Any, robot: Robot, seconds: float, rate: float = 1000.
                 else:
                     stale[i] = 0
                     last_updates[i] = updates[i]
-                if faulted[i] or now - heartbeat[i] > 1.0 or stale[i] > 3:
+                if faulted[i] or now - heartbeat[i] > heartbeat_timeout[i] or stale[i] > timeout:
                     broken += 1
             torque, acceleration, speeds = law(
                 plan_qdd[j], plan_qd[j], q_d, theta, omega, acceleration_before, period
