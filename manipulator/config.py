@@ -609,20 +609,19 @@ def parse_spec(text: str, source: str | None = None) -> schema.RobotSpec:
     problems = [
         f"{_where(path, lines)}: duplicate key '{path[-1]}'" for path, _ in lines.duplicates
     ]
+    spec: schema.RobotSpec | None
     try:
         spec = schema.RobotSpec.model_validate(data)
     except ValidationError as exc:
+        spec = None
         problems += _pydantic_problems(exc, data, lines)
-        problems += [
-            f"{_where(path, lines)}: {message}"
-            for path, message in _consistency_problems(_Parts.valid_in(data))
-        ]
-        raise ConfigError(problems, source=source) from None
+        parts = _Parts.valid_in(data)
+    else:
+        parts = _Parts.of(spec)
     problems += [
-        f"{_where(path, lines)}: {message}"
-        for path, message in _consistency_problems(_Parts.of(spec))
+        f"{_where(path, lines)}: {message}" for path, message in _consistency_problems(parts)
     ]
-    if problems:
+    if problems or spec is None:
         raise ConfigError(problems, source=source)
     return spec
 
