@@ -50,6 +50,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Final
 
 import can
@@ -490,6 +491,28 @@ class Cia402Drive(Drive):
 
     # --- the cycle ------------------------------------------------------------------------
 
+    def cyclic(self) -> CyclicPdos:
+        """What a compiled cycle needs to exchange this drive's PDOs itself
+        (:mod:`drives.cycle_kernel`): their ids, the controlword and reference encoding of
+        RPDO1 as :meth:`_send_reference` packs it, and the units :meth:`_on_tpdo1` and
+        :meth:`_on_tpdo2` decode with. Valid once the drive is enabled."""
+        node = self.node_id
+        return CyclicPdos(
+            rpdo1=rpdo_id(1, node),
+            rpdo1_size=self._rpdo1_layout.size,
+            controlword=self._controlword,
+            reference_scale=self._reference_scale,
+            reference_range=self._reference_range,
+            tpdo1=tpdo_id(1, node),
+            tpdo2=tpdo_id(2, node),
+            heartbeat=heartbeat_id(node),
+            rad_per_count=self._rad_per_count,
+            rad_s_per_velocity_unit=self._rad_s_per_velocity_unit,
+            newton_metre_per_per_mille=self._newton_metre_per_per_mille,
+            statusword=self.statusword,
+            sync=SYNC_ID,
+        )
+
     def _send_reference(self, value: float) -> None:
         reference = _saturate(value * self._reference_scale, self._reference_range)
         self._rpdo1_pack_into(self._rpdo1.data, 0, self._controlword, reference)
@@ -619,6 +642,26 @@ class Cia402Drive(Drive):
     def _send_nmt(self, command: NmtCommand) -> None:
         data = NmtFrame(command, self.node_id).encode()
         self.network.send(can.Message(arbitration_id=NMT_ID, data=data, is_extended_id=False))
+
+
+@dataclass(frozen=True)
+class CyclicPdos:
+    """:meth:`Cia402Drive.cyclic`: one drive's cyclic exchange, as armdrive's PDO layout has it
+    (module docstring)."""
+
+    rpdo1: int  # COB-ids
+    rpdo1_size: int  # bytes: controlword (u16) + target torque (i16) or velocity (i32)
+    controlword: int
+    reference_scale: float  # drive units per SI unit of the reference
+    reference_range: tuple[int, int]  # the target's integer range
+    tpdo1: int  # position actual (i32 counts) + velocity actual (i32 velocity units)
+    tpdo2: int  # statusword (u16) + torque actual (i16 per mille of rated torque)
+    heartbeat: int
+    rad_per_count: float  # motor side
+    rad_s_per_velocity_unit: float  # motor side
+    newton_metre_per_per_mille: float
+    statusword: int | None  # the last one read
+    sync: int
 
 
 def _cia402(drives: Iterable[Drive]) -> Iterator[Cia402Drive]:

@@ -123,7 +123,7 @@ class Network:
         try:
             self.bus.send(message)
         except self._errors as exc:
-            raise self._bus_error("send", exc) from None
+            raise self.bus_error("send", exc) from None
         self.sent += 1
 
     def batch(self) -> AbstractContextManager[None]:
@@ -142,10 +142,21 @@ class Network:
             try:
                 self._write_raw("".join(held))
             except self._errors as exc:
-                raise self._bus_error("send", exc) from None
+                raise self.bus_error("send", exc) from None
             self.sent += len(held)
 
-    def _bus_error(self, what: str, exc: BaseException) -> DriveError:
+    @property
+    def tapped(self) -> bool:
+        """Whether any tap (:meth:`add_tap`) listens."""
+        return bool(self._taps)
+
+    def tap(self, message: can.Message, direction: Direction) -> None:
+        """Hand a frame that went out or came in without :meth:`send` or :meth:`dispatch`
+        (the compiled cycle's, :mod:`drives.cycle_kernel`) to every tap."""
+        for tap in self._taps:
+            tap(message, direction)
+
+    def bus_error(self, what: str, exc: BaseException) -> DriveError:
         """Count a bus error (python-can's, or the OS's: socketcand's client raises
         BrokenPipe) and the DriveError to raise for it."""
         self.bus_errors += 1
@@ -184,7 +195,7 @@ class Network:
             try:
                 message = recv(timeout=wait)
             except self._errors as exc:
-                raise self._bus_error("receive", exc) from None
+                raise self.bus_error("receive", exc) from None
             if message is None:
                 break
             self.dispatch(message)
@@ -199,7 +210,12 @@ class Network:
             try:
                 connection.read(timeout)
             except self._errors as exc:
-                raise self._bus_error("receive", exc) from None
+                raise self.bus_error("receive", exc) from None
+        return self._dispatch_waiting(connection)
+
+    def _dispatch_waiting(self, connection: SocketcandConnection) -> int:
+        """Dispatch the frames the connection has parsed, count the elements it could not."""
+        waiting = connection.waiting
         count = 0
         while waiting:  # a callback may poll in turn: it takes its frames from the same deque
             self.dispatch(waiting.popleft())
@@ -208,6 +224,22 @@ class Network:
             garbled, connection.garbled = connection.garbled, 0
             self._undecodable(garbled, "an element of the socketcand stream that is no frame")
         return count
+
+    @property
+    def connection(self) -> SocketcandConnection | None:
+        """python-can's socketcand connection this network reads and writes directly, or
+        None on any other bus."""
+        return self._connection
+
+    def dispatch_text(self, text: str) -> int:
+        """Parse and dispatch whole elements of the socketcand stream read elsewhere (the
+        compiled cycle's read, :mod:`drives.cycle_kernel`), as :meth:`poll` does its own.
+        Returns the number of frames dispatched."""
+        connection = self._connection
+        if connection is None:
+            raise DriveError("dispatch_text needs a socketcand connection")
+        connection.parse(text)
+        return self._dispatch_waiting(connection)
 
     def _undecodable(self, count: int, what: str) -> None:
         """Count undecodable frames; the first is logged, the rest counted silently."""
@@ -411,6 +443,11 @@ class Drive(ABC):
         self._disable()
 
     # --- the cycle (non-blocking) ---------------------------------------------------------
+
+    @property
+    def reference_limit(self) -> float:
+        """What :meth:`command` clamps to: the limit of ``drive.reference``, motor side SI."""
+        return self._limit
 
     def command(self, value: float) -> float:
         """Send one motor-side reference (N*m, A or rad/s by ``drive.reference``), clamped

@@ -34,7 +34,7 @@ import can
 from drives.inprocess import unchecked_message
 
 # Longest run without a closing '>' kept for the next read: an element is under 60 bytes.
-_MAX_PARTIAL = 256
+MAX_PARTIAL = 256
 _READ_SIZE = 65536  # bytes a read takes at most: over a thousand frames
 _QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 
@@ -54,6 +54,8 @@ class SocketcandConnection:
         self.quick_ack = _QUICKACK is not None and bool(
             getattr(bus, "_SocketCanDaemonBus__tcp_tune", False)
         )
+        # The option to set for it after each read and write, or None: no re-arms.
+        self.quick_ack_option = _QUICKACK if self.quick_ack else None
 
     @classmethod
     def of(cls, bus: can.BusABC) -> SocketcandConnection | None:
@@ -109,7 +111,7 @@ class SocketcandConnection:
                 raise can.CanOperationError("socketcand server closed the connection")
             if self.quick_ack:
                 self._rearm_quick_ack()
-            self._parse(self.partial + chunk.decode("ascii", "replace"))
+            self.parse(self.partial + chunk.decode("ascii", "replace"))
             if len(chunk) < _READ_SIZE:  # the buffer is empty: what comes now is next poll's
                 return
 
@@ -117,7 +119,7 @@ class SocketcandConnection:
         assert _QUICKACK is not None
         self.sock.setsockopt(socket.IPPROTO_TCP, _QUICKACK, 1)
 
-    def _parse(self, text: str) -> None:
+    def parse(self, text: str) -> None:
         """Every complete element of ``text`` into :attr:`waiting`; keeps the incomplete
         rest in :attr:`partial`."""
         if self._parse_frames(text):
@@ -140,13 +142,13 @@ class SocketcandConnection:
                 break
             words = text[opening + 1 : closing].split()
             start = closing + 1
-            message = _frame(words, self.channel)
+            message = frame_of(words, self.channel)
             if message is None:
                 self.garbled += 1
             else:
                 waiting.append(message)
         rest = text[start:]
-        if len(rest) > _MAX_PARTIAL:
+        if len(rest) > MAX_PARTIAL:
             self.garbled += 1
             rest = ""
         self.partial = rest
@@ -186,7 +188,7 @@ class SocketcandConnection:
         return True
 
 
-def _frame(words: list[str], channel: Any) -> can.Message | None:
+def frame_of(words: list[str], channel: Any) -> can.Message | None:
     """The frame of one element's words, or None if they are not a frame."""
     if len(words) < 3 or words[0] not in ("frame", "error"):
         return None

@@ -33,6 +33,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from socket import IPPROTO_TCP, MSG_DONTWAIT
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -43,6 +44,7 @@ from manipulator.control import ComputedTorque, MotorReferences, ScalarDynamics
 from manipulator.error_bound import critical_damping, tracking_error_bound
 
 if TYPE_CHECKING:
+    from drives.cycle_kernel import CompiledCycle
     from drives.recorder import Recorder
     from manipulator.robot import Robot
     from manipulator.trajectory import Trajectory
@@ -110,6 +112,7 @@ class StreamSummary:
     cpu_per_cycle: float = math.nan  # the loop's own CPU, s per cycle
     drives_cpu_per_cycle: float = 0.0  # simulated drives answered in the loop's thread
     scheduling: str = "normal"  # the loop thread's: "SCHED_FIFO 50", or why not
+    cycle: str = "python"  # "compiled" (drives.cycle_kernel), or "python: why not"
     dropped_records: int = 0
 
     @property
@@ -146,6 +149,7 @@ class StreamSummary:
                 "cpu_per_cycle": self.cpu_per_cycle,
                 "drives_cpu_per_cycle": self.drives_cpu_per_cycle,
                 "scheduling": self.scheduling,
+                "cycle": self.cycle,
                 "late_wake_cycles": self.late_wakes,
                 "preempted_cycles": self.preempted,
                 "overrun_cycles": self.overruns,
@@ -285,6 +289,7 @@ class StreamLoop:
         # A full collection takes tens of milliseconds: before the drives start, not between
         # the priming exchange and the first cycle.
         gc.collect()
+        compiled, summary.cycle = self._compiled_cycle()
         try:
             self.start_drives()
         except DriveError as exc:
@@ -293,7 +298,10 @@ class StreamLoop:
             self._stop_all(summary)
             return summary
         with realtime(self.robot.spec.stream.realtime_priority) as scheduling:
-            cycles, cpu, guest = self._cycles(summary, lateness, compute)
+            if compiled is None:
+                cycles, cpu, guest = self._cycles(summary, lateness, compute)
+            else:
+                cycles, cpu, guest = self._compiled_cycles(summary, lateness, compute, compiled)
             summary.cycles = cycles
             self._stop_all(summary)  # still at the loop's priority
         summary.scheduling = scheduling
@@ -364,14 +372,9 @@ class StreamLoop:
             if late > wake_delay_max:
                 wake_delay_max = late
             if late > period:  # skip to the cycle the clock is in: no catch-up burst
-                skipped = min(int(late // period), samples - 1 - k)
-                summary.missed_deadlines += skipped
-                if remaining > 0:  # it slept through them: the host woke it late
-                    summary.late_wakes += skipped
-                elif start_cpu - last_start_cpu > period:  # the last cycle's work ran into them
-                    summary.overruns += skipped
-                else:  # it fit a period: what held it up was its thread off the CPU
-                    summary.preempted += skipped
+                skipped = _skip(
+                    summary, late, period, remaining, start_cpu - last_start_cpu, samples - 1 - k
+                )
                 k += skipped
                 deadline += skipped * period
                 late = start - deadline
@@ -451,14 +454,15 @@ class StreamLoop:
             # period late (the first cycle's feedback came with start-up); a cycle late both
             # ways counts by its lateness.
             if done - deadline > period:
-                summary.missed_deadlines += 1
-                work = thread_cpu() - start_cpu
-                if work > period or (remaining <= 0 and start_cpu - last_start_cpu > period):
-                    summary.overruns += 1  # its work, or the last cycle's, longer than a period
-                elif remaining > 0 and (done - start) - work < late:
-                    summary.late_wakes += 1  # it woke late, if less than a period
-                else:
-                    summary.preempted += 1
+                _late_command(
+                    summary,
+                    period,
+                    thread_cpu() - start_cpu,
+                    remaining,
+                    start_cpu - last_start_cpu,
+                    done - start,
+                    late,
+                )
             elif feedback_late and cycles > 0:
                 summary.missed_deadlines += 1
                 summary.late_feedback += 1
@@ -488,6 +492,250 @@ class StreamLoop:
                 break
         cpu = time.thread_time() - cpu_start
         guest = self.guest_cpu() - guest_start
+        if cycles:
+            summary.wake_delay_max = wake_delay_max
+        if collecting:
+            gc.enable()
+        return cycles, cpu, guest
+
+    def _compiled_cycle(self) -> tuple[CompiledCycle | None, str]:
+        """The compiled cycle of :mod:`drives.cycle_kernel` for this loop, compiled (or loaded
+        from numba's cache) now, before the drives start, and the summary's word for it;
+        None and why not where the cycles run in Python."""
+        if self.network.connection is None:
+            return None, "python: not on python-can's socketcand client"
+        try:
+            from drives import cycle_kernel
+        except ImportError as error:  # numba missing
+            return None, f"python: numba is not available ({error})"
+        reason = cycle_kernel.unsupported(self)
+        if reason is not None:
+            return None, f"python: {reason}"
+        compiled = cycle_kernel.CompiledCycle(self)
+        compiled.warm()
+        return compiled, "compiled"
+
+    def _compiled_cycles(
+        self,
+        summary: StreamSummary,
+        lateness: np.ndarray,
+        compute: np.ndarray,
+        compiled: CompiledCycle,
+    ) -> tuple[int, float, float]:
+        """:meth:`_cycles` with each cycle's work in one call of
+        :func:`drives.cycle_kernel.exchange` on the socket's read: the same deadlines, rules,
+        references and counts, and the frames the kernel leaves dispatched by the drives'
+        own decoders before anything is written."""
+        from drives.cycle_kernel import (
+            ERROR,
+            FEEDBACK_MISSING,
+            HEARTBEAT_LOST,
+            IO_AHEAD,
+            IO_CONSUMED,
+            IO_FEEDBACK_LATE,
+            IO_K,
+            IO_LENGTH,
+            IO_NOW,
+            IO_PREVIOUS,
+            IO_SPANS,
+            IO_STATUS,
+            IO_STATUS_JOINT,
+            IO_TAKEN,
+            IO_WRITTEN,
+            MAX_ERROR,
+            NOT_A_NUMBER,
+            OK,
+            OUT_OF_BOUNDS,
+            POSITION,
+            STALE,
+            exchange,
+        )
+        from drives.socketcand_client import MAX_PARTIAL
+
+        network = self.network
+        connection = network.connection
+        assert connection is not None
+        samples = len(self.plan_t)
+        period = self.period
+        clock = self.clock
+        network_clock = network.clock
+        stop_requested = self.stop_request.is_set
+        drives = self.drives.drives
+        recorder = self.recorder
+        plan_t = self.plan_t
+        tapped = network.tapped
+        # The kernel's arrays, and the socket read into and written from them directly.
+        rx, rx_array = compiled.rx, compiled.rx_array
+        routes, joint, image, record = (
+            compiled.routes,
+            compiled.joint,
+            compiled.image,
+            compiled.record,
+        )
+        plan, arm, gear, heads = compiled.plan, compiled.arm, compiled.gear, compiled.heads
+        tx, spans, taken, io = compiled.tx, compiled.spans, compiled.taken, compiled.io
+        rx_view = memoryview(rx)
+        tx_view = tx.data
+        sock = connection.sock
+        recv_into = sock.recv_into
+        sendall = sock.sendall
+        setsockopt = sock.setsockopt
+        quick_ack = connection.quick_ack_option
+        frames_per_write = len(drives) + 1
+        # What the Python cycles left: a started element, frames parsed and not handed out.
+        keep = len(connection.partial)
+        rx[:keep] = connection.partial.encode("ascii", "replace")
+        connection.partial = ""
+        if connection.waiting:
+            network.dispatch_text("")
+        compiled.load()
+        check_faults = True  # the drives' decoders may have set a fault: judge it
+        reason: str | None = None
+        tighten_timer_slack()
+        collecting = gc.isenabled()
+        gc.disable()
+        cpu_start = time.thread_time()
+        guest_start = self.guest_cpu()
+        thread_cpu = time.thread_time
+        t0 = clock() + period
+        k = 0
+        previous = 0
+        cycles = 0
+        wake_delay_max = -math.inf
+        now = clock()
+        last_start_cpu = thread_cpu()
+        while k < samples:
+            deadline = t0 + k * period
+            remaining = deadline - clock()
+            if remaining > 0:
+                time.sleep(remaining)
+            start = clock()
+            start_cpu = thread_cpu()
+            try:
+                got = recv_into(rx_view[keep:], 0, MSG_DONTWAIT)
+                if got == 0:
+                    raise ConnectionResetError("socketcand server closed the connection")
+                if quick_ack is not None:
+                    setsockopt(IPPROTO_TCP, quick_ack, 1)
+            except BlockingIOError:
+                got = 0
+            except OSError as exc:
+                self._fault(summary, k, str(network.bus_error("receive", exc)))
+                break
+            late = start - deadline
+            if late > wake_delay_max:
+                wake_delay_max = late
+            if late > period:
+                skipped = _skip(
+                    summary, late, period, remaining, start_cpu - last_start_cpu, samples - 1 - k
+                )
+                k += skipped
+                deadline += skipped * period
+                late = start - deadline
+            lateness[k] = late
+            now = network_clock()
+            length = keep + got
+            io[IO_K] = k
+            io[IO_PREVIOUS] = previous
+            io[IO_AHEAD] = (k - previous) * period if cycles else 0.0
+            io[IO_NOW] = now
+            io[IO_LENGTH] = length
+            exchange(
+                rx_array, routes, joint, image, record, plan, arm, gear, heads, tx, spans, taken, io
+            )
+            if tapped:
+                compiled.tap_received(network, taken, int(io[IO_TAKEN]))
+            network.received += int(io[IO_TAKEN])
+            if io[IO_SPANS]:  # what the kernel left: the drives' own decoders take it
+                try:
+                    for first, end in spans[: int(io[IO_SPANS])].tolist():
+                        network.dispatch_text(rx[first:end].decode("ascii", "replace"))
+                except DriveError as exc:
+                    self._fault(summary, k, str(exc))
+                    break
+                check_faults = True
+            consumed = int(io[IO_CONSUMED])
+            keep = length - consumed
+            if keep > MAX_PARTIAL:  # an element that never closes: undecodable, dropped
+                connection.garbled += 1
+                network.dispatch_text("")
+                keep = 0
+            elif keep:
+                rx[:keep] = rx[consumed:length]
+            # 2. the supervisor: a stop request first, then per drive in order a fault its
+            # decoders found or a rule the kernel judged, then the limits.
+            status = int(io[IO_STATUS])
+            if stop_requested():
+                reason = "stop requested (Ctrl-C / SIGTERM)"
+            elif check_faults or status != OK:
+                check_faults = False
+                per_drive = status in (HEARTBEAT_LOST, FEEDBACK_MISSING)
+                which = int(io[IO_STATUS_JOINT]) if per_drive else len(drives) - 1
+                for drive in drives[: which + 1]:
+                    feedback = drive.feedback
+                    if feedback.fault is not None or feedback.state is DriveState.FAULT:
+                        reason = drive.fault()
+                        break
+                else:
+                    if status == HEARTBEAT_LOST:
+                        compiled.store(now)
+                        reason = drives[which].fault()
+                    elif status == FEEDBACK_MISSING:
+                        stale = int(image[STALE, which])
+                        reason = f"{drives[which].name}: feedback missing for {stale} cycles"
+                    elif status == OUT_OF_BOUNDS:
+                        rows = record.tolist()
+                        reason = self._judge(rows[POSITION], rows[ERROR])
+                    elif status == NOT_A_NUMBER:
+                        reason = "reference is NaN"
+            if reason is not None:
+                self._fault(summary, k, reason)
+                break
+            # 4. the frames
+            written = int(io[IO_WRITTEN])
+            try:
+                sendall(tx_view[:written])
+                if quick_ack is not None:
+                    setsockopt(IPPROTO_TCP, quick_ack, 1)
+            except OSError as exc:
+                self._fault(summary, k, str(network.bus_error("send", exc)))
+                break
+            network.sent += frames_per_write
+            if tapped:
+                compiled.tap_sent(network, written, clock())
+            done = clock()
+            compute[k] = done - start
+            if done - deadline > period:
+                _late_command(
+                    summary,
+                    period,
+                    thread_cpu() - start_cpu,
+                    remaining,
+                    start_cpu - last_start_cpu,
+                    done - start,
+                    late,
+                )
+            elif io[IO_FEEDBACK_LATE] and cycles > 0:
+                summary.missed_deadlines += 1
+                summary.late_feedback += 1
+            cycles += 1
+            previous = k
+            last_start_cpu = start_cpu
+            if recorder is not None:
+                sent, torque, theta, omega, errors = record.tolist()
+                recorder.put(
+                    CycleRecord(
+                        k, plan_t[k], start, late, done - start, sent, torque, theta, omega, errors
+                    )
+                )
+            k += 1
+        cpu = time.thread_time() - cpu_start
+        guest = self.guest_cpu() - guest_start
+        compiled.store(now)
+        max_error = summary.max_error
+        for i in range(len(drives)):
+            max_error[i] = float(compiled.image[MAX_ERROR, i])
+        connection.partial = rx[:keep].decode("ascii", "replace")
         if cycles:
             summary.wake_delay_max = wake_delay_max
         if collecting:
@@ -560,6 +808,50 @@ class StreamLoop:
                 summary.faults.append(Fault(summary.cycles, math.nan, f"stopping: {exc}"))
         if self.recorder is not None:
             summary.dropped_records = self.recorder.dropped
+
+
+def _skip(
+    summary: StreamSummary,
+    late: float,
+    period: float,
+    remaining: float,
+    last_work: float,
+    left: int,
+) -> int:
+    """The cycles a start ``late`` s past its deadline skips (at most ``left``), counted as
+    missed by their cause: ``remaining`` > 0, the loop slept through them (the host woke it
+    late); else the last cycle's work (``last_work`` of CPU) ran into them, or it fit a
+    period and its thread was off the CPU."""
+    skipped = min(int(late // period), left)
+    summary.missed_deadlines += skipped
+    if remaining > 0:
+        summary.late_wakes += skipped
+    elif last_work > period:
+        summary.overruns += skipped
+    else:
+        summary.preempted += skipped
+    return skipped
+
+
+def _late_command(
+    summary: StreamSummary,
+    period: float,
+    work: float,
+    remaining: float,
+    last_work: float,
+    took: float,
+    late: float,
+) -> None:
+    """A cycle whose command went out more than a period late, counted by its cause: its
+    work (``work`` of CPU), or the last cycle's, longer than a period; else it woke late (if
+    less than a period), or its thread was off the CPU while it worked (``took`` s)."""
+    summary.missed_deadlines += 1
+    if work > period or (remaining <= 0 and last_work > period):
+        summary.overruns += 1
+    elif remaining > 0 and took - work < late:
+        summary.late_wakes += 1
+    else:
+        summary.preempted += 1
 
 
 def _interval_means(values: np.ndarray) -> list[list[float]]:

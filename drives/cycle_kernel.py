@@ -1,0 +1,659 @@
+"""The streaming loop's cycle through a socketcand connection, compiled with numba.
+
+On the relay, a cycle of :class:`drives.stream.StreamLoop` in Python pays for its
+interpreter work several times over after each sleep (the host's price of sleeping, see
+``benchmarks/stream.py``): a third of its CPU was the relay's system calls, the rest Python.
+:func:`exchange` is that work in one compiled call, on a process image of the drives
+(arrays, no objects):
+
+1. the read: every complete ``< frame ... >`` element of the socketcand stream that is a
+   drive's steady cyclic traffic is decoded into the image (TPDO1: theta and omega through
+   the drive units and the gear, as :meth:`Cia402Drive._on_tpdo1`; TPDO2 whose statusword
+   is unchanged: the torque actual; an operational heartbeat: its stamp). Everything else -
+   EMCY, a changed statusword, a heartbeat of another state, SDO, frames of other nodes,
+   error frames, anything malformed - is left, as spans of the text, to armdrive's own
+   decoders (:meth:`drives.drive.Network.dispatch_text`), which judge, count and log it as
+   they do without this kernel;
+2. the supervisor's rules the image decides (per joint in order: heartbeat age, feedback
+   missing; then the position limits and the tracking or following error);
+3. eq (6.3) (:mod:`manipulator.control_kernel`) or the held tau_d of eq (6.1), the motor
+   references (eqs 5.16-5.17), clamped to each drive's limit as :meth:`Drive.command`
+   counts it, saturated to the drive's integer range as the CiA 402 drive sends it;
+4. the write: each RPDO1 and the SYNC as ``< send >`` elements, in the order and the
+   spelling :meth:`Network.send` batches them.
+
+The loop reads the socket into ``rx``, calls :func:`exchange` once, dispatches the spans,
+and writes ``tx``; a fault, a stop or a span's fault ends the cycle before the write, as
+in the Python cycle. The arithmetic is the Python cycle's, operation for operation, and the
+tests run both on the same traffic and compare what they sent.
+
+Supported (:func:`unsupported` names the reason otherwise, and the loop runs in Python):
+python-can's socketcand client with its connection exposed, every drive CiA 402, two
+joints in closed mode (the law is the two-link closed form), numba importable and
+``ARMDRIVE_NO_NUMBA`` unset.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, TypeVar, cast
+
+import numba
+import numpy as np
+
+from manipulator.control_kernel import (
+    GEAR_RATIO,
+    GEAR_TORQUE_CONSTANT,
+    computed_torque,
+    motor_torque,
+)
+
+if TYPE_CHECKING:
+    from drives.cia402 import CyclicPdos
+    from drives.drive import Network
+    from drives.stream import StreamLoop
+
+Function = TypeVar("Function", bound=Callable[..., Any])
+# IEEE arithmetic (no fast-math): the Python cycle's results to the last bit.
+_OPTIONS: dict[str, Any] = {"cache": True, "error_model": "numpy", "_nrt": False}
+jit = cast(Callable[[Function], Function], numba.njit(**_OPTIONS))
+inline = cast(Callable[[Function], Function], numba.njit(inline="always", **_OPTIONS))
+
+# routes[can_id]: joint * ROUTE_KINDS + kind, or NO_ROUTE.
+NO_ROUTE = -1
+ROUTE_TPDO1, ROUTE_TPDO2, ROUTE_HEARTBEAT = 1, 2, 3
+ROUTE_KINDS = 4
+
+# Rows of the per-joint table ``joint`` (JOINT, n): constant through a run.
+RAD_PER_COUNT, RAD_S_PER_UNIT, RATIO, LOWEST, HIGHEST, ERROR_LIMIT = range(6)
+HEARTBEAT_TIMEOUT, LIMIT, SCALE, RANGE_LOW, RANGE_HIGH, KIND = range(6, 12)
+KP, KV, CONTROLWORD, NEWTON_METRE_PER_PER_MILLE, DATA_BYTES, HEAD_LENGTH = range(12, 18)
+JOINT = 18
+TORQUE, CURRENT, VELOCITY = 0.0, 1.0, 2.0  # KIND: the drive's reference
+
+# Rows of the image ``image`` (IMAGE, n): the drives as the loop knows them.
+THETA, OMEGA, TORQUE_ACTUAL, UPDATES, LAST_UPDATES, STALE, HEARTBEAT = range(7)
+STATUSWORD, MAX_ERROR, CLAMPED, COMMANDS, ACCELERATION, REFERENCE = range(7, 13)
+IMAGE = 13
+
+# Rows of ``record`` (RECORD, n): the cycle's CycleRecord fields, in its order.
+SENT, JOINT_TORQUE, POSITION, VELOCITY_MEASURED, ERROR = range(5)
+RECORD = 5
+
+# Rows of the plan ``plan`` (PLAN, samples, n).
+Q, QD, QDD, HELD_TAU, HELD_QD, HELD_QDD, STEP_SPEED = range(7)
+PLAN = 7
+
+# Entries of ``io``: the cycle's inputs, then its results.
+IO_K, IO_PREVIOUS, IO_AHEAD, IO_NOW, IO_CLOSED, IO_TIMEOUT_CYCLES = range(6)
+IO_SMOOTHING, IO_LENGTH, IO_SYNC_LENGTH = range(6, 9)
+IO_CONSUMED, IO_SPANS, IO_TAKEN, IO_STATUS, IO_STATUS_JOINT = range(9, 14)
+IO_FEEDBACK_LATE, IO_WRITTEN = range(14, 16)
+IO = 16
+
+# IO_STATUS: what the image says of the cycle.
+OK, HEARTBEAT_LOST, FEEDBACK_MISSING, OUT_OF_BOUNDS, NOT_A_NUMBER = range(5)
+
+SPANS = 256  # elements left to armdrive's decoders per read, at most (the rest in one)
+HEAD = 24  # bytes of a ``< send ID LEN`` head, at most
+TX = 4096  # bytes of a cycle's write, at most
+
+_LESS, _GREATER, _SPACE = ord("<"), ord(">"), ord(" ")
+_HEX_DIGITS = np.frombuffer(b"0123456789abcdef", dtype=np.uint8)
+
+
+@inline
+def _hex(byte: int) -> int:
+    """The value of one hex digit, -1 for any other byte."""
+    if 48 <= byte <= 57:
+        return byte - 48
+    if 97 <= byte <= 102:
+        return byte - 87
+    if 65 <= byte <= 70:
+        return byte - 55
+    return -1
+
+
+@inline
+def _signed(value: int, bits: int) -> int:
+    """An unsigned field of ``bits`` read as two's complement."""
+    return value - (1 << bits) if value >= 1 << (bits - 1) else value
+
+
+@inline
+def _space(byte: int) -> bool:
+    return byte == 32 or 9 <= byte <= 13
+
+
+@inline
+def _take(rx, start, end, routes, joint, image, now) -> bool:
+    """Decode the element rx[start:end] (``<`` to ``>``) into the image if it is a drive's
+    steady cyclic frame; False, having changed nothing but a TPDO2's remembered statusword,
+    for anything else."""
+    p = start + 1
+    while p < end and _space(rx[p]):
+        p += 1
+    if (
+        end - p < 6
+        or rx[p] != 102  # frame
+        or rx[p + 1] != 114
+        or rx[p + 2] != 97
+        or rx[p + 3] != 109
+        or rx[p + 4] != 101
+        or not _space(rx[p + 5])
+    ):
+        return False
+    p += 5
+    while p < end and _space(rx[p]):
+        p += 1
+    can_id = 0
+    digits = 0
+    while p < end and not _space(rx[p]):
+        value = _hex(rx[p])
+        if value < 0:
+            return False
+        can_id = can_id * 16 + value
+        digits += 1
+        p += 1
+    if digits != 3 or can_id > 0x7FF or routes[can_id] == NO_ROUTE:
+        return False
+    while p < end and _space(rx[p]):
+        p += 1
+    # the time stamp: digits and one point (Python's float() takes more; those are left to it)
+    points = 0
+    stamp_digits = 0
+    while p < end and not _space(rx[p]) and rx[p] != _GREATER:
+        if rx[p] == 46:
+            points += 1
+        elif 48 <= rx[p] <= 57:
+            stamp_digits += 1
+        else:
+            return False
+        p += 1
+    if points > 1 or stamp_digits == 0:
+        return False
+    # the data: hex digits to the closing '>', spaces between them ignored (joined), as
+    # one little-endian word of up to 8 bytes
+    word = 0
+    length = 0
+    half = -1
+    while p < end - 1:
+        byte = rx[p]
+        p += 1
+        if _space(byte):
+            continue
+        value = _hex(byte)
+        if value < 0 or (half < 0 and length == 8):
+            return False
+        if half < 0:
+            half = value
+        else:
+            word |= (half * 16 + value) << (8 * length)
+            length += 1
+            half = -1
+    if half >= 0:
+        return False
+    route = routes[can_id]
+    i = route // ROUTE_KINDS
+    kind = route % ROUTE_KINDS
+    if kind == ROUTE_TPDO1:
+        if length != 8:
+            return False
+        counts = _signed(word & 0xFFFFFFFF, 32)
+        units = _signed((word >> 32) & 0xFFFFFFFF, 32)
+        ratio = joint[RATIO, i]
+        image[THETA, i] = (counts * joint[RAD_PER_COUNT, i]) / ratio
+        image[OMEGA, i] = (units * joint[RAD_S_PER_UNIT, i]) / ratio
+        image[UPDATES, i] += 1.0
+        return True
+    if kind == ROUTE_TPDO2:
+        if length != 4:
+            return False
+        statusword = word & 0xFFFF
+        if statusword != image[STATUSWORD, i]:
+            image[STATUSWORD, i] = statusword  # its decoder applies it; the next is steady
+            return False
+        per_mille = _signed((word >> 16) & 0xFFFF, 16)
+        image[TORQUE_ACTUAL, i] = per_mille * joint[NEWTON_METRE_PER_PER_MILLE, i]
+        return True
+    if kind == ROUTE_HEARTBEAT:
+        if length != 1 or word & 0x7F != 0x05:  # operational
+            return False
+        image[HEARTBEAT, i] = now
+        return True
+    return False
+
+
+@inline
+def _read(rx, length, routes, joint, image, now, spans, taken) -> tuple[int, int, int]:
+    """Take the steady cyclic frames of rx[:length]; every other run of the text (an element,
+    or bytes between elements) into ``spans``, the elements taken into ``taken``. Returns
+    (bytes consumed: the rest is an element still open, spans, taken)."""
+    count = 0
+    kept = 0
+    i = 0
+    while True:
+        while i < length and rx[i] == _SPACE:
+            i += 1
+        if i >= length:
+            return length, count, kept
+        if count == SPANS - 1:  # the rest of the complete text, in one span
+            end = length
+            while end > i and rx[end - 1] != _GREATER:
+                end -= 1
+            if end > i:
+                spans[count, 0] = i
+                spans[count, 1] = end
+                count += 1
+            return end if end > i else i, count, kept
+        if rx[i] != _LESS:  # bytes outside any element, to the next '<'
+            j = i
+            while j < length and rx[j] != _LESS:
+                j += 1
+            spans[count, 0] = i
+            spans[count, 1] = j
+            count += 1
+            i = j
+            continue
+        j = i + 1
+        while j < length and rx[j] != _GREATER:
+            j += 1
+        if j >= length:
+            return i, count, kept  # open: the next read completes it
+        if kept < SPANS and _take(rx, i, j + 1, routes, joint, image, now):
+            taken[kept, 0] = i
+            taken[kept, 1] = j + 1
+            kept += 1
+        else:
+            spans[count, 0] = i
+            spans[count, 1] = j + 1
+            count += 1
+        i = j + 1
+
+
+@inline
+def _judge(joint, image, record, plan, previous, timeout_cycles, now) -> tuple[int, int, bool]:
+    """The supervisor's rules on the image, as the Python cycle judges them: per joint in
+    order, a lost heartbeat or missing feedback; then the limits. Returns (status, the joint
+    it names, whether any feedback is stale)."""
+    n = joint.shape[1]
+    status = OK
+    which = -1
+    late = False
+    out_of_bounds = False
+    for i in range(n):
+        position = image[THETA, i]
+        record[POSITION, i] = position
+        record[VELOCITY_MEASURED, i] = image[OMEGA, i]
+        error = plan[Q, previous, i] - position
+        record[ERROR, i] = error
+        if abs(error) > image[MAX_ERROR, i]:
+            image[MAX_ERROR, i] = abs(error)
+        if (
+            not joint[LOWEST, i] <= position <= joint[HIGHEST, i]
+            or abs(error) > joint[ERROR_LIMIT, i]
+        ):
+            out_of_bounds = True
+        if image[UPDATES, i] == image[LAST_UPDATES, i]:
+            image[STALE, i] += 1.0
+            late = True
+        else:
+            image[STALE, i] = 0.0
+            image[LAST_UPDATES, i] = image[UPDATES, i]
+        if status == OK:
+            heartbeat = image[HEARTBEAT, i]
+            if heartbeat > -math.inf and now - heartbeat > joint[HEARTBEAT_TIMEOUT, i]:
+                status, which = HEARTBEAT_LOST, i
+            elif image[STALE, i] > timeout_cycles:
+                status, which = FEEDBACK_MISSING, i
+    if status == OK and out_of_bounds:
+        status = OUT_OF_BOUNDS
+    return status, which, late
+
+
+@inline
+def _reference(joint, image, record, i, value) -> bool:
+    """Clamp ``value`` to the drive's limit (:meth:`Drive.command`, counted as it counts)
+    into record[SENT], and saturate it to the drive's integer range into image[REFERENCE]
+    as the CiA 402 drive packs it; False for a NaN."""
+    limit = joint[LIMIT, i]
+    clamped = value
+    if -limit > clamped:
+        clamped = -limit
+    if limit < clamped:
+        clamped = limit
+    if clamped != value:
+        image[CLAMPED, i] += 1.0
+    image[COMMANDS, i] += 1.0
+    record[SENT, i] = clamped
+    scaled = clamped * joint[SCALE, i]
+    if scaled >= joint[RANGE_HIGH, i]:
+        image[REFERENCE, i] = joint[RANGE_HIGH, i]
+    elif scaled <= joint[RANGE_LOW, i]:
+        image[REFERENCE, i] = joint[RANGE_LOW, i]
+    elif scaled != scaled:
+        return False
+    else:
+        image[REFERENCE, i] = np.rint(scaled)  # half to even, as Python's round
+    return True
+
+
+@inline
+def _send(joint, image, record, gear, plan, k, i, torque, speed, acceleration, smoothing):
+    """Drive i's reference for the cycle, as :meth:`StreamLoop._send` makes it: N omega for
+    a velocity drive (eq 5.5, the plan's step speed), else the motor torque (eqs 5.16-5.17),
+    over k_t for a current drive. False for a NaN."""
+    kind = joint[KIND, i]
+    if kind == VELOCITY:
+        value = gear[GEAR_RATIO, i] * plan[STEP_SPEED, k, i]
+    else:
+        value = motor_torque(gear, i, torque, speed, acceleration, smoothing)
+        if kind == CURRENT:
+            value = value / gear[GEAR_TORQUE_CONSTANT, i]
+    return _reference(joint, image, record, i, value)
+
+
+@inline
+def _write(joint, image, heads, tx, sync_length) -> int:
+    """Every drive's RPDO1 (controlword, then the reference, little-endian) and the SYNC as
+    ``< send >`` elements into tx; returns their length."""
+    n = joint.shape[1]
+    o = 0
+    for i in range(n):
+        for b in range(int(joint[HEAD_LENGTH, i])):
+            tx[o] = heads[i, b]
+            o += 1
+        controlword = int(joint[CONTROLWORD, i])
+        reference = int(image[REFERENCE, i])
+        for b in range(int(joint[DATA_BYTES, i])):
+            word, shift = (controlword, 8 * b) if b < 2 else (reference, 8 * (b - 2))
+            byte = (word >> shift) & 0xFF  # two's complement for a negative reference
+            tx[o] = _SPACE
+            tx[o + 1] = _HEX_DIGITS[byte >> 4]
+            tx[o + 2] = _HEX_DIGITS[byte & 0xF]
+            o += 3
+        tx[o] = _SPACE
+        tx[o + 1] = _GREATER
+        o += 2
+    for b in range(sync_length):
+        tx[o] = heads[n, b]
+        o += 1
+    return o
+
+
+@jit
+def exchange(rx, routes, joint, image, record, plan, arm, gear, heads, tx, spans, taken, io):
+    """One cycle (module docstring) on the read rx[:io[IO_LENGTH]]; its results in ``io``,
+    ``image``, ``record``, ``spans``, ``taken`` and tx[:io[IO_WRITTEN]] (0: nothing to write,
+    the cycle stops)."""
+    now = io[IO_NOW]
+    consumed, count, kept = _read(rx, int(io[IO_LENGTH]), routes, joint, image, now, spans, taken)
+    io[IO_CONSUMED] = consumed
+    io[IO_SPANS] = count
+    io[IO_TAKEN] = kept
+    io[IO_WRITTEN] = 0
+    k = int(io[IO_K])
+    status, which, late = _judge(
+        joint, image, record, plan, int(io[IO_PREVIOUS]), io[IO_TIMEOUT_CYCLES], now
+    )
+    io[IO_STATUS] = status
+    io[IO_STATUS_JOINT] = which
+    io[IO_FEEDBACK_LATE] = late
+    if status != OK:
+        return
+    n = joint.shape[1]
+    smoothing = io[IO_SMOOTHING]
+    if io[IO_CLOSED] != 0.0:
+        tau1, tau2, a1, a2, w1, w2 = computed_torque(
+            arm,
+            joint[KP, 0],
+            joint[KP, 1],
+            joint[KV, 0],
+            joint[KV, 1],
+            plan[QDD, k, 0],
+            plan[QDD, k, 1],
+            plan[QD, k, 0],
+            plan[QD, k, 1],
+            plan[Q, k, 0],
+            plan[Q, k, 1],
+            image[THETA, 0],
+            image[THETA, 1],
+            image[OMEGA, 0],
+            image[OMEGA, 1],
+            image[ACCELERATION, 0],
+            image[ACCELERATION, 1],
+            io[IO_AHEAD],
+        )
+        torques = (tau1, tau2)
+        accelerations = (a1, a2)
+        speeds = (w1, w2)
+        for i in range(2):
+            image[ACCELERATION, i] = accelerations[i]
+            record[JOINT_TORQUE, i] = torques[i]
+            if not _send(
+                joint,
+                image,
+                record,
+                gear,
+                plan,
+                k,
+                i,
+                torques[i],
+                speeds[i],
+                accelerations[i],
+                smoothing,
+            ):
+                io[IO_STATUS] = NOT_A_NUMBER
+                io[IO_STATUS_JOINT] = i
+                return
+    else:
+        for i in range(n):
+            record[JOINT_TORQUE, i] = plan[HELD_TAU, k, i]
+            if not _send(
+                joint,
+                image,
+                record,
+                gear,
+                plan,
+                k,
+                i,
+                plan[HELD_TAU, k, i],
+                plan[HELD_QD, k, i],
+                plan[HELD_QDD, k, i],
+                smoothing,
+            ):
+                io[IO_STATUS] = NOT_A_NUMBER
+                io[IO_STATUS_JOINT] = i
+                return
+    io[IO_WRITTEN] = _write(joint, image, heads, tx, int(io[IO_SYNC_LENGTH]))
+
+
+# --- the loop's side ---------------------------------------------------------------------------
+
+NO_NUMBA = "ARMDRIVE_NO_NUMBA"  # set to 1: the Python cycle, always
+
+
+def unsupported(loop: StreamLoop) -> str | None:
+    """Why ``loop`` runs its cycles in Python (None: :func:`exchange` runs them)."""
+    from drives.cia402 import Cia402Drive
+
+    if os.environ.get(NO_NUMBA) == "1":
+        return f"{NO_NUMBA}=1"
+    if loop.network.connection is None:
+        return "not on python-can's socketcand client (the kernel reads its stream)"
+    for drive in loop.drives.drives:
+        if not isinstance(drive, Cia402Drive):
+            return f"{drive.name} is a {drive.protocol} drive (the kernel knows CiA 402)"
+    if loop.mode == "closed" and len(loop.drives.drives) != 2:
+        return f"{len(loop.drives.drives)} joints in closed mode (the law is the two-link form)"
+    return None
+
+
+class CompiledCycle:
+    """The arrays :func:`exchange` works on, built from a loop's drives and plan before the
+    drives start (with the kernel compiled, or loaded from numba's cache: a gap between the
+    drives' start-up and the first cycle would leave them unclocked), completed by
+    :meth:`load` once they are enabled; the image is put back into the drives' feedback and
+    counters by :meth:`store` when the loop ends."""
+
+    def __init__(self, loop: StreamLoop) -> None:
+        from drives.cia402 import Cia402Drive
+        from manipulator.control_kernel import arm_constants, gear_table
+
+        drives = loop.drives.drives
+        n = len(drives)
+        pdos: list[CyclicPdos] = [cast(Cia402Drive, d).cyclic() for d in drives]
+        self.drives = drives
+        self.pdos = pdos
+        self.routes = np.full(0x800, NO_ROUTE, dtype=np.int64)
+        joint = np.zeros((JOINT, n))
+        heads = np.zeros((n + 1, HEAD), dtype=np.uint8)
+        kinds = {"torque": TORQUE, "current": CURRENT, "velocity": VELOCITY}
+        for i, (drive, pdo) in enumerate(zip(drives, pdos, strict=True)):
+            for can_id, kind in (
+                (pdo.tpdo1, ROUTE_TPDO1),
+                (pdo.tpdo2, ROUTE_TPDO2),
+                (pdo.heartbeat, ROUTE_HEARTBEAT),
+            ):
+                self.routes[can_id] = i * ROUTE_KINDS + kind
+            low, high = loop.position_limits[i] or (-math.inf, math.inf)
+            error_limit = loop.following_limit[i] if loop.is_stepper[i] else loop.error_limit[i]
+            joint[:, i] = 0.0
+            joint[RAD_PER_COUNT, i] = pdo.rad_per_count
+            joint[RAD_S_PER_UNIT, i] = pdo.rad_s_per_velocity_unit
+            joint[RATIO, i] = drive.gear_ratio
+            joint[LOWEST, i], joint[HIGHEST, i] = low, high
+            joint[ERROR_LIMIT, i] = error_limit
+            joint[HEARTBEAT_TIMEOUT, i] = drive.heartbeat_timeout
+            joint[LIMIT, i] = drive.reference_limit
+            joint[KIND, i] = kinds[drive.reference_kind]
+            joint[KP, i], joint[KV, i] = loop.kp[i], loop.kv[i]
+            joint[DATA_BYTES, i] = pdo.rpdo1_size
+            head = f"< send {pdo.rpdo1:03X} {pdo.rpdo1_size:X}".encode("ascii")
+            heads[i, : len(head)] = np.frombuffer(head, dtype=np.uint8)
+            joint[HEAD_LENGTH, i] = len(head)
+        sync = f"< send {pdos[0].sync:03X} 0  >".encode("ascii")
+        heads[n, : len(sync)] = np.frombuffer(sync, dtype=np.uint8)
+        self.joint = joint
+        self.heads = heads
+        self.arm = arm_constants(loop.dynamics) if loop.dynamics.n == 2 else np.zeros(7)
+        self.gear = gear_table(loop.references)
+        trajectory = loop.trajectory
+        self.plan = np.ascontiguousarray(
+            np.stack(
+                [
+                    trajectory.q,
+                    trajectory.qd,
+                    trajectory.qdd,
+                    np.asarray(loop.held_tau),
+                    np.asarray(loop.held_qd),
+                    np.asarray(loop.held_qdd),
+                    np.asarray(loop.step_speed),
+                ]
+            ),
+            dtype=float,
+        )
+        self.image = np.zeros((IMAGE, n))
+        self.record = np.zeros((RECORD, n))
+        self.io = np.zeros(IO)
+        self.io[IO_CLOSED] = loop.mode == "closed"
+        self.io[IO_TIMEOUT_CYCLES] = loop.robot.spec.stream.feedback_timeout_cycles
+        self.io[IO_SMOOTHING] = loop.references.smoothing
+        self.io[IO_SYNC_LENGTH] = len(sync)
+        self.spans = np.zeros((SPANS, 2), dtype=np.int64)
+        self.taken = np.zeros((SPANS, 2), dtype=np.int64)
+        self.rx = bytearray(65536 + 4096)
+        self.rx_array = np.frombuffer(self.rx, dtype=np.uint8)
+        self.tx = np.zeros(TX, dtype=np.uint8)
+
+    def load(self) -> None:
+        """What the enabled drives send and decode with (their rated torque read, their
+        controlword), and the image from their feedback as the Python cycles left it."""
+        from drives.cia402 import Cia402Drive
+
+        joint, image = self.joint, self.image
+        self.pdos = [cast(Cia402Drive, drive).cyclic() for drive in self.drives]
+        for i, (drive, pdo) in enumerate(zip(self.drives, self.pdos, strict=True)):
+            joint[SCALE, i] = pdo.reference_scale
+            joint[RANGE_LOW, i], joint[RANGE_HIGH, i] = pdo.reference_range
+            joint[CONTROLWORD, i] = pdo.controlword
+            joint[NEWTON_METRE_PER_PER_MILLE, i] = pdo.newton_metre_per_per_mille
+            feedback = drive.feedback
+            image[THETA, i] = feedback.position
+            image[OMEGA, i] = feedback.velocity
+            image[TORQUE_ACTUAL, i] = feedback.torque
+            image[UPDATES, i] = image[LAST_UPDATES, i] = feedback.updates
+            image[HEARTBEAT, i] = feedback.heartbeat
+            image[STATUSWORD, i] = -1.0 if pdo.statusword is None else pdo.statusword
+            image[CLAMPED, i] = drive.counters.clamped
+            image[COMMANDS, i] = drive.counters.commands
+
+    def store(self, now: float) -> None:
+        """The image back into the drives' feedback and counters (``now``: the stamp of the
+        feedback it took)."""
+        image = self.image
+        for i, drive in enumerate(self.drives):
+            feedback = drive.feedback
+            if int(image[UPDATES, i]) != feedback.updates:
+                feedback.position = float(image[THETA, i])
+                feedback.velocity = float(image[OMEGA, i])
+                feedback.stamp = now
+                feedback.updates = int(image[UPDATES, i])
+            feedback.torque = float(image[TORQUE_ACTUAL, i])
+            feedback.heartbeat = max(feedback.heartbeat, float(image[HEARTBEAT, i]))
+            drive.counters.clamped = int(image[CLAMPED, i])
+            drive.counters.commands = int(image[COMMANDS, i])
+
+    def warm(self) -> None:
+        """Compile (or load from numba's cache) before the first cycle: an empty read."""
+        io = self.io.copy()
+        io[IO_LENGTH] = 0
+        exchange(
+            self.rx_array,
+            self.routes,
+            self.joint,
+            self.image.copy(),
+            self.record.copy(),
+            self.plan,
+            self.arm,
+            self.gear,
+            self.heads,
+            self.tx.copy(),
+            self.spans.copy(),
+            self.taken.copy(),
+            io,
+        )
+
+    # --- taps (a recording): the frames as can.Message objects, only when one listens --------
+
+    def tap_received(self, network: Network, taken: np.ndarray, count: int) -> None:
+        """The frames the kernel took from rx, to the network's taps as received."""
+        from drives.drive import Direction
+        from drives.socketcand_client import frame_of
+
+        connection = network.connection
+        assert connection is not None
+        channel = connection.channel
+        rx = self.rx
+        for first, end in taken[:count].tolist():
+            message = frame_of(rx[first + 1 : end - 1].decode("ascii").split(), channel)
+            if message is not None:
+                network.tap(message, Direction.RX)
+
+    def tap_sent(self, network: Network, written: int, stamp: float) -> None:
+        """The frames of tx[:written], to the network's taps as sent at ``stamp``."""
+        import can
+
+        from drives.drive import Direction
+
+        for element in bytes(self.tx[:written]).decode("ascii").split(">")[:-1]:
+            _, _, can_id, _, *data = element.split()  # < send ID LEN BYTES...
+            message = can.Message(
+                timestamp=stamp,
+                arbitration_id=int(can_id, 16),
+                is_extended_id=False,
+                data=bytes.fromhex("".join(data)),
+            )
+            network.tap(message, Direction.TX)
