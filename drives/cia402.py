@@ -312,6 +312,28 @@ class Cia402Drive(Drive):
                 return
 
     @classmethod
+    def stop_drives(cls, network: Network, drives: Iterable[Drive]) -> list[DriveError]:
+        """Zero target to every drive, then quick stop (11) to every drive on one SYNC and
+        disable voltage (12) on the next: the group's drives stop together, where a stop
+        drive by drive would stagger them by two SYNCs each. One write on a socketcand bus."""
+        group = [drive for drive in _cia402(drives) if not drive._stopped]
+        if not group:
+            return []
+        try:
+            with network.batch():
+                for drive in group:
+                    drive._stopped = True
+                    drive._running = False
+                    drive._send_stop()
+                for controlword in _STOP_CONTROLWORDS:
+                    for drive in group:
+                        drive._send_controlword(controlword, sync=False)
+                    network.send(group[0]._sync)
+        except DriveError as exc:
+            return [exc]
+        return []
+
+    @classmethod
     def stop_network(cls, network: Network, drives: Iterable[Drive]) -> None:
         """NMT stop to every node."""
         for drive in _cia402(drives):
@@ -471,12 +493,14 @@ class Cia402Drive(Drive):
         self._apply_statusword(self._upload(STATUSWORD))
         return self._state()
 
-    def _send_controlword(self, controlword: int) -> None:
-        """RPDO1 with ``controlword`` and a zero target, then a SYNC to apply it."""
+    def _send_controlword(self, controlword: int, sync: bool = True) -> None:
+        """RPDO1 with ``controlword`` and a zero target, then a SYNC to apply it (or not:
+        the caller sends the SYNC)."""
         self._controlword = controlword
         self._rpdo1_pack_into(self._rpdo1.data, 0, controlword, 0)
         self.network.send(self._rpdo1)
-        self.network.send(self._sync)
+        if sync:
+            self.network.send(self._sync)
 
     def _await_heartbeat(self) -> None:
         timeout = max(self._timeout, self.joint.drive.heartbeat_timeout)

@@ -484,6 +484,19 @@ class Drive(ABC):
         return None
 
     @classmethod
+    def stop_drives(cls, network: Network, drives: Iterable[Drive]) -> list[DriveError]:
+        """:meth:`stop` for every drive of the protocol's group, each on its own; returns
+        why those that could not be stopped could not (the others are still stopped). A
+        protocol whose stop is applied by a cycle frame stops the group on shared ones."""
+        errors = []
+        for drive in drives:
+            try:
+                drive.stop()
+            except DriveError as exc:
+                errors.append(exc)
+        return errors
+
+    @classmethod
     def end_of_cycle(cls, network: Network, drives: Iterable[Drive]) -> None:
         """Frames the protocol sends once per cycle after every reference (402: SYNC)."""
 

@@ -796,10 +796,8 @@ class StreamLoop:
     def _stop_all(self, summary: StreamSummary) -> None:
         """Zero references and stop every drive, then every protocol's network. A drive
         that cannot be stopped is a fault of its own, but the others are still stopped."""
-        for drive in self.drives.drives:
-            try:
-                drive.stop()
-            except DriveError as exc:
+        for cls, group in self.drives.by_protocol.items():
+            for exc in cls.stop_drives(self.network, group):
                 summary.faults.append(Fault(summary.cycles, math.nan, f"stopping: {exc}"))
         for cls, group in self.drives.by_protocol.items():
             try:

@@ -9,7 +9,8 @@ import math
 import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,10 +18,13 @@ from typing import Any
 import can
 import pytest
 
+from drives.bus import BusOptions, open_bus, resolve_bus_options
 from drives.canopen_frames import rpdo_id
 from drives.drive import Direction, Network
 from drives.odrive_frames import AxisState, CommandId, arbitration_id
+from drives.relay import serve_in_thread
 from drives.session import EmbeddedBus, run_stream
+from drives.simdrives import SimulatedDrives
 from drives.stream import StreamLoop, StreamSummary
 from manipulator import Robot, robot_from_text
 from tests.conftest import CONFIGS
@@ -203,13 +207,62 @@ def zero_reference_before(watch: Watch, rpdo: int, before: float) -> bool:
     return any(not any(bytes(m.data)[2:]) for m in frames)
 
 
+@dataclass
+class RelayDrives:
+    """The simulated drives on the relay, all in this process: the relay in a thread, the
+    drives serving their own client of it in another, and the loop's client; the relay
+    cycle is the compiled one (drives.cycle_kernel) where it applies."""
+
+    bus: can.BusABC
+    drives: SimulatedDrives
+
+
+@contextmanager
+def relay_drives(bot: Robot) -> Iterator[RelayDrives]:
+    with serve_in_thread(handshake_grace=0.05) as relay:
+        options = BusOptions(
+            interface="socketcand",
+            channel="armdrive",
+            extra={"host": relay.host, "port": relay.port},
+        )
+        drive_bus = open_bus(resolve_bus_options(options))
+        drives = SimulatedDrives(bot, drive_bus)
+        halt = drives.start_thread()
+        loop_bus = open_bus(resolve_bus_options(options))
+        try:
+            yield RelayDrives(loop_bus, drives)
+        finally:
+            halt()
+            drives.close()
+            drive_bus.shutdown()
+            loop_bus.shutdown()
+
+
+TRANSPORTS = ["in-process", "relay"]
+
+
 def run_with_fault(
     bot: Robot,
-    inject: Callable[[EmbeddedBus, Watch], None],
+    inject: Callable[[Any, Watch], None],
     mode: str = "closed",
     stop: threading.Event | None = None,
+    transport: str = "in-process",
 ) -> tuple[StreamSummary, Watch]:
+    """Stream ``bot`` with ``inject(drives, watch)`` called once everything is built:
+    ``drives`` the embedded default's (in-process) or the relay's (:class:`RelayDrives`),
+    both with the simulated drives as ``.drives`` and the loop's bus as ``.bus``."""
     watch = Watch()
+    if transport == "relay":
+        with relay_drives(bot) as relayed:
+
+            def ready_on_relay(_: EmbeddedBus | None) -> None:
+                relayed.drives.network.add_tap(watch.tap)
+                inject(relayed, watch)
+
+            summary = run_stream(
+                bot, relayed.bus, mode=mode, stop_request=stop, on_ready=ready_on_relay
+            )
+        return summary, watch
 
     def ready(embedded: EmbeddedBus | None) -> None:
         assert embedded is not None
@@ -220,7 +273,15 @@ def run_with_fault(
     return summary, watch
 
 
-def after(embedded: EmbeddedBus, seconds: float, action: Callable[[], None]) -> None:
+def assert_cycle(summary: StreamSummary, transport: str) -> None:
+    """The relay's runs of a CiA 402 arm take the compiled cycle; in-process, Python's."""
+    if transport == "relay":
+        assert summary.cycle == "compiled"
+    else:
+        assert summary.cycle.startswith("python: ")
+
+
+def after(embedded: Any, seconds: float, action: Callable[[], None]) -> None:
     """``action()`` once the simulated arm has moved ``seconds`` of control periods: that
     far into the streamed run, however long start-up took."""
     drives = embedded.drives
@@ -272,7 +333,8 @@ def assert_stopped_every_drive(
     assert max(stops.values()) - first < period, stops  # one stop sequence for all
 
 
-def test_an_emcy_stops_every_drive_within_two_cycles() -> None:
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_an_emcy_stops_every_drive_within_two_cycles(transport: str) -> None:
     bot = robot("example_3a", patient=True)
     marks: dict[str, float] = {}
 
@@ -282,7 +344,8 @@ def test_an_emcy_stops_every_drive_within_two_cycles() -> None:
 
         after(embedded, 0.5, raise_emcy)
 
-    summary, watch = run_with_fault(bot, inject)
+    summary, watch = run_with_fault(bot, inject, transport=transport)
+    assert_cycle(summary, transport)
     assert summary.faults and "EMCY 0x2310" in summary.faults[0].reason
     emcy = [t for t, m in watch.sent if m.arbitration_id == 0x80 + 1]
     assert emcy, "the simulated drive sent no EMCY"
@@ -291,7 +354,10 @@ def test_an_emcy_stops_every_drive_within_two_cycles() -> None:
     assert zero_reference_before(watch, rpdo_id(1, 1), stop_time(watch, "cia402", 1))
 
 
-def test_a_joint_outside_its_position_limits_stops_every_drive_within_two_cycles() -> None:
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_a_joint_outside_its_position_limits_stops_every_drive_within_two_cycles(
+    transport: str,
+) -> None:
     bot = robot("example_3a", patient=True)
     limits = bot.joints[0].limits.position
     assert limits is not None
@@ -308,7 +374,8 @@ def test_a_joint_outside_its_position_limits_stops_every_drive_within_two_cycles
 
         after(embedded, 0.4, knock)
 
-    summary, watch = run_with_fault(bot, inject)
+    summary, watch = run_with_fault(bot, inject, transport=transport)
+    assert_cycle(summary, transport)
     assert summary.faults, "the run went on past the limit"
     reason = summary.faults[0].reason
     assert reason.startswith("shoulder: position 17") and "outside its limits" in reason
@@ -316,7 +383,8 @@ def test_a_joint_outside_its_position_limits_stops_every_drive_within_two_cycles
     assert_stopped_every_drive(bot, watch, knocked[0])
 
 
-def test_a_lost_heartbeat_stops_the_run() -> None:
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_a_lost_heartbeat_stops_the_run(transport: str) -> None:
     bot = robot("example_3a", patient=True)
 
     def inject(embedded: EmbeddedBus, watch: Watch) -> None:
@@ -325,7 +393,8 @@ def test_a_lost_heartbeat_stops_the_run() -> None:
 
         after(embedded, 0.4, silence)
 
-    summary, watch = run_with_fault(bot, inject)
+    summary, watch = run_with_fault(bot, inject, transport=transport)
+    assert_cycle(summary, transport)
     assert summary.faults and "heartbeat lost" in summary.faults[0].reason
     beats = [t for t, m in watch.sent if m.arbitration_id == 0x700 + 2]
     # The loop's timeout runs from the last heartbeat's arrival, which is the bus's
@@ -334,8 +403,11 @@ def test_a_lost_heartbeat_stops_the_run() -> None:
     assert_stopped_every_drive(bot, watch, cause, latency=1.0e-3)
 
 
-def test_missing_feedback_stops_the_run() -> None:
-    bot = robot("odrive_arm")
+@pytest.mark.parametrize(
+    ("transport", "name"), [("in-process", "odrive_arm"), ("relay", "example_3a")]
+)
+def test_missing_feedback_stops_the_run(transport: str, name: str) -> None:
+    bot = robot(name)
     dropped: list[float] = []
 
     def inject(embedded: EmbeddedBus, watch: Watch) -> None:
@@ -345,7 +417,8 @@ def test_missing_feedback_stops_the_run() -> None:
 
         after(embedded, 0.4, drop)
 
-    summary, watch = run_with_fault(bot, inject)
+    summary, watch = run_with_fault(bot, inject, transport=transport)
+    assert_cycle(summary, transport)
     assert summary.faults and "feedback missing" in summary.faults[0].reason
     # The rule holds at the cycle start that finds no fresh feedback for the (N + 1)-th time
     # running: the last feedback came up to a period before the drop and answered the cycle
@@ -484,7 +557,8 @@ def test_an_odrive_axis_error_stops_the_run() -> None:
     assert_stopped_every_drive(bot, watch, beats[0])
 
 
-def test_a_stalled_stepper_is_caught_as_lost_steps() -> None:
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_a_stalled_stepper_is_caught_as_lost_steps(transport: str) -> None:
     bot = robot("example_3a")
 
     def inject(embedded: EmbeddedBus, watch: Watch) -> None:
@@ -493,23 +567,29 @@ def test_a_stalled_stepper_is_caught_as_lost_steps() -> None:
 
         after(embedded, 0.5, stall)
 
-    summary, _ = run_with_fault(bot, inject)
+    summary, _ = run_with_fault(bot, inject, transport=transport)
+    assert_cycle(summary, transport)
     assert summary.faults and "lost steps" in summary.faults[0].reason
     assert summary.faults[0].reason.startswith("elbow: following error")
 
 
-def test_garbled_frames_are_counted_and_the_run_goes_on() -> None:
-    bot = robot("odrive_arm", patient=True)
+@pytest.mark.parametrize(
+    ("transport", "name"), [("in-process", "odrive_arm"), ("relay", "example_3a")]
+)
+def test_garbled_frames_are_counted_and_the_run_goes_on(transport: str, name: str) -> None:
+    bot = robot(name, patient=True)
 
     def inject(embedded: EmbeddedBus, watch: Watch) -> None:
         embedded.drives.joints[0].faults.garble = True
 
-    summary, _ = run_with_fault(bot, inject)
+    summary, _ = run_with_fault(bot, inject, transport=transport)
+    assert_cycle(summary, transport)
     assert summary.faults == []
     assert summary.undecodable_frames > 10
 
 
-def test_a_stop_request_stops_every_drive_within_two_cycles() -> None:
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_a_stop_request_stops_every_drive_within_two_cycles(transport: str) -> None:
     bot = robot("example_3a", patient=True)
     stop = threading.Event()
     asked: list[float] = []
@@ -521,31 +601,36 @@ def test_a_stop_request_stops_every_drive_within_two_cycles() -> None:
 
         after(embedded, 0.5, ask)
 
-    summary, watch = run_with_fault(bot, inject, stop=stop)
+    summary, watch = run_with_fault(bot, inject, stop=stop, transport=transport)
+    assert_cycle(summary, transport)
     assert summary.stop_reason == "stop requested (Ctrl-C / SIGTERM)"
     assert_stopped_every_drive(bot, watch, asked[0])
 
 
-def test_a_tracking_error_beyond_the_bound_stops_the_run() -> None:
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_a_tracking_error_beyond_the_bound_stops_the_run(transport: str) -> None:
     # A payload 3 kg heavier than the model: a model error the disturbance bound does not
     # cover, so the error leaves the bound.
     text = (CONFIGS / "example_3a.yaml").read_text()
     text += "\nsimulation: {payload_error: 3 kg}\n"
     bot = robot_from_text(text)
-    summary, watch = run_with_fault(bot, lambda embedded, watch: None)
+    summary, watch = run_with_fault(bot, lambda embedded, watch: None, transport=transport)
+    assert_cycle(summary, transport)
     assert summary.faults and "beyond" in summary.faults[0].reason
     assert "x the predicted bound" in summary.faults[0].reason
     stopped = stop_time(watch, "cia402", 1)
     assert math.isfinite(stopped)
 
 
-def test_a_bus_error_ends_the_run_with_its_reason() -> None:
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_a_bus_error_ends_the_run_with_its_reason(transport: str) -> None:
     bot = robot("example_3a", patient=True)
 
     def inject(embedded: EmbeddedBus, watch: Watch) -> None:
         after(embedded, 0.4, embedded.bus.shutdown)
 
-    summary, _ = run_with_fault(bot, inject)
+    summary, _ = run_with_fault(bot, inject, transport=transport)
+    assert_cycle(summary, transport)
     assert summary.faults and "bus error" in summary.faults[0].reason
 
 

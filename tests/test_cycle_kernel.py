@@ -1,0 +1,492 @@
+"""The compiled relay cycle (drives.cycle_kernel) against the Python cycle it replaces.
+
+The same traffic goes through both: the kernel's decode against the drives' own decoders,
+its references and its write against StreamLoop._send's, its rules against the
+supervisor's, and a stream cut at random into reads against the same reads taken by the
+Python path (SocketcandConnection.parse). Equal means equal: the same floats, the same text.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from drives import cycle_kernel as kernel
+from drives.bus import BusOptions, open_bus, resolve_bus_options
+from drives.canopen_frames import NmtState
+from drives.cia402 import Cia402Drive
+from drives.cia402_drive import _rated_torque
+from drives.drive import DriveState, Network
+from drives.relay import RelayHandle, serve_in_thread
+from drives.socketcand_client import MAX_PARTIAL
+from drives.stream import StreamLoop, build_drives
+from manipulator import Robot, load_robot
+from manipulator.trajectory import plan
+from tests.conftest import CONFIGS
+
+OPERATION_ENABLED = 0x0627  # statusword: ready, switched on, operation enabled, voltage
+ENABLE_OPERATION = 0x000F  # controlword
+CIA402_CONFIGS = ["example_3a", "dc_arm", "stepper_arm"]
+
+
+@pytest.fixture(scope="module")
+def relay() -> Iterator[RelayHandle]:
+    with serve_in_thread(handshake_grace=0.05) as handle:
+        yield handle
+
+
+@dataclass
+class Loop:
+    """A stream loop on a relay connection, its drives as start-up leaves them enabled
+    (without a drive to start: nothing is read or written here but what a test feeds)."""
+
+    robot: Robot
+    loop: StreamLoop
+    network: Network
+    drives: list[Cia402Drive]
+    compiled: kernel.CompiledCycle
+    written: list[str]
+
+    def close(self) -> None:
+        self.network.bus.shutdown()
+
+
+def enabled_loop(relay: RelayHandle, name: str, mode: str = "closed") -> Loop:
+    robot = load_robot(CONFIGS / f"{name}.yaml")
+    bus = open_bus(
+        resolve_bus_options(
+            BusOptions(
+                interface="socketcand",
+                channel=f"kernel-{name}",
+                extra={"host": relay.host, "port": relay.port},
+            )
+        )
+    )
+    network = Network(bus)
+    drive_set = build_drives(robot, network)
+    loop = StreamLoop(robot, plan(robot), network, drive_set, mode)
+    assert kernel.unsupported(loop) is None
+    drives = [drive for drive in drive_set.drives if isinstance(drive, Cia402Drive)]
+    for drive in drives:  # what start-up leaves: the rated torque read, operation enabled
+        drive._set_rated_torque(_rated_torque(drive.joint))
+        drive._controlword = ENABLE_OPERATION
+        drive._apply_statusword(OPERATION_ENABLED)
+        drive.nmt_state = NmtState.OPERATIONAL
+        drive._running = True
+    written: list[str] = []
+    network._write_raw = written.append  # the Python cycle's write, kept
+    compiled = kernel.CompiledCycle(loop)
+    compiled.load()
+    return Loop(robot, loop, network, drives, compiled, written)
+
+
+@pytest.fixture(params=CIA402_CONFIGS)
+def loop(relay: RelayHandle, request: pytest.FixtureRequest) -> Iterator[Loop]:
+    made = enabled_loop(relay, request.param)
+    yield made
+    made.close()
+
+
+def element(can_id: int, data: bytes, padded: bool = True) -> str:
+    """A frame as the relay writes it: ``< frame ID SECONDS.MICROS DATA >``, DATA upper
+    case and contiguous, padded before its ``>`` (or not: python-can's own server)."""
+    text = f"< frame {can_id:03X} 1797644095.760945 {data.hex().upper()} >"
+    return text[:-2] + " " * (-len(text) % 64 if padded else 0) + text[-2:]
+
+
+def run_kernel(made: Loop, text: str, k: int = 1, previous: int = 0, ahead: float = 1e-3) -> None:
+    compiled = made.compiled
+    raw = text.encode("ascii")
+    compiled.rx[: len(raw)] = raw
+    io = compiled.io
+    io[kernel.IO_K], io[kernel.IO_PREVIOUS], io[kernel.IO_AHEAD] = k, previous, ahead
+    io[kernel.IO_NOW] = made.network.clock()
+    io[kernel.IO_LENGTH] = len(raw)
+    kernel.exchange(
+        compiled.rx_array,
+        compiled.routes,
+        compiled.joint,
+        compiled.image,
+        compiled.record,
+        compiled.plan,
+        compiled.arm,
+        compiled.gear,
+        compiled.heads,
+        compiled.tx,
+        compiled.spans,
+        compiled.taken,
+        io,
+    )
+
+
+def tpdo1(made: Loop, counts: list[int], units: list[int]) -> str:
+    return "".join(
+        element(drive.cyclic().tpdo1, struct.pack("<ii", c, u))
+        for drive, c, u in zip(made.drives, counts, units, strict=True)
+    )
+
+
+int32 = st.integers(-(2**31), 2**31 - 1)
+
+
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(data=st.data())
+def test_the_kernel_decodes_feedback_as_the_drives_own_decoders(
+    loop: Loop, data: st.DataObject
+) -> None:
+    n = len(loop.drives)
+    counts = data.draw(st.lists(int32, min_size=n, max_size=n))
+    units = data.draw(st.lists(int32, min_size=n, max_size=n))
+    per_mille = data.draw(st.lists(st.integers(-(2**15), 2**15 - 1), min_size=n, max_size=n))
+    text = tpdo1(loop, counts, units) + "".join(
+        element(drive.cyclic().tpdo2, struct.pack("<Hh", OPERATION_ENABLED, torque))
+        + element(drive.cyclic().heartbeat, b"\x05", padded=False)
+        for drive, torque in zip(loop.drives, per_mille, strict=True)
+    )
+    run_kernel(loop, text)
+    io, image = loop.compiled.io, loop.compiled.image
+    assert io[kernel.IO_SPANS] == 0 and io[kernel.IO_TAKEN] == 3 * n
+    assert io[kernel.IO_CONSUMED] == len(text)
+    before = [d.feedback.heartbeat for d in loop.drives]
+    loop.network.dispatch_text(text)  # the same frames through the Python decoders
+    for i, drive in enumerate(loop.drives):
+        feedback = drive.feedback
+        assert image[kernel.THETA, i] == feedback.position
+        assert image[kernel.OMEGA, i] == feedback.velocity
+        assert image[kernel.TORQUE_ACTUAL, i] == feedback.torque
+        assert image[kernel.HEARTBEAT, i] == io[kernel.IO_NOW] > before[i]
+
+
+@pytest.mark.parametrize("mode", ["closed", "open"])
+@settings(
+    max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(data=st.data())
+def test_the_kernel_sends_what_the_python_cycle_sends(
+    relay: RelayHandle, mode: str, data: st.DataObject
+) -> None:
+    name = data.draw(st.sampled_from(CIA402_CONFIGS))
+    made = enabled_loop(relay, name, mode)
+    try:
+        loop = made.loop
+        samples = len(loop.plan_t)
+        k = data.draw(st.integers(1, samples - 1))
+        previous = data.draw(st.integers(max(0, k - 3), k - 1))
+        ahead = (k - previous) * loop.period
+        n = len(made.drives)
+        # feedback near the plan (within the supervisor's limits), any last acceleration
+        theta, omega, counts, units = [], [], [], []
+        for i, drive in enumerate(made.drives):
+            pdo = drive.cyclic()
+            limit = min(loop.error_limit[i], loop.following_limit[i], 0.05)
+            q = loop.plan_q[previous][i] + data.draw(st.floats(-0.5, 0.5)) * limit
+            w = loop.plan_qd[previous][i] + data.draw(st.floats(-1.0, 1.0))
+            counts.append(round(q * drive.gear_ratio / pdo.rad_per_count))
+            units.append(round(w * drive.gear_ratio / pdo.rad_s_per_velocity_unit))
+        last = [data.draw(st.floats(-50.0, 50.0)) for _ in range(n)]
+        made.compiled.image[kernel.ACCELERATION] = last
+        run_kernel(made, tpdo1(made, counts, units), k, previous, ahead)
+        io = made.compiled.io
+        assert io[kernel.IO_STATUS] == kernel.OK
+        written = int(io[kernel.IO_WRITTEN])
+        compiled_text = bytes(made.compiled.tx[:written]).decode("ascii")
+        # the Python cycle on the same feedback
+        made.network.dispatch_text(tpdo1(made, counts, units))
+        theta = [d.feedback.position for d in made.drives]
+        omega = [d.feedback.velocity for d in made.drives]
+        if mode == "closed":
+            torque, acceleration, speeds = loop.law(
+                loop.plan_qdd[k], loop.plan_qd[k], loop.plan_q[k], theta, omega, last, ahead
+            )
+        else:
+            torque, acceleration, speeds = loop.held_tau[k], loop.held_qdd[k], loop.held_qd[k]
+        sent = loop._send(torque, speeds, acceleration, loop.step_speed[k])
+        assert made.written == [compiled_text]
+        record = made.compiled.record
+        assert record[kernel.SENT].tolist() == sent
+        assert record[kernel.JOINT_TORQUE].tolist() == list(torque)
+        assert record[kernel.POSITION].tolist() == theta
+        assert record[kernel.VELOCITY_MEASURED].tolist() == omega
+        errors = [q_d - q for q_d, q in zip(loop.plan_q[previous], theta, strict=True)]
+        assert record[kernel.ERROR].tolist() == errors
+        if mode == "closed":
+            assert made.compiled.image[kernel.ACCELERATION].tolist() == list(acceleration)
+        clamped = sum(d.counters.clamped for d in made.drives)
+        assert made.compiled.image[kernel.CLAMPED].sum() == clamped
+    finally:
+        made.close()
+
+
+def test_references_beyond_the_limits_are_clamped_and_counted_as_the_drive_counts_them(
+    loop: Loop,
+) -> None:
+    compiled = loop.compiled
+    compiled.plan[kernel.HELD_TAU] *= 1e3  # far past every motor's peak
+    compiled.plan[kernel.STEP_SPEED] *= 1e3
+    compiled.io[kernel.IO_CLOSED] = 0.0
+    k = len(loop.loop.plan_t) // 2
+    compiled.image[kernel.THETA] = loop.loop.plan_q[k - 1]
+    run_kernel(loop, "", k, k - 1)
+    assert compiled.io[kernel.IO_STATUS] == kernel.OK
+    limits = [d.reference_limit for d in loop.drives]
+    sent = compiled.record[kernel.SENT].tolist()
+    moving = [i for i in range(len(limits)) if compiled.plan[kernel.HELD_TAU, k, i] != 0.0]
+    assert moving
+    for i in moving:
+        assert abs(sent[i]) == limits[i]
+    assert compiled.image[kernel.CLAMPED].sum() >= len(moving)
+
+
+def test_a_reference_that_is_nan_ends_the_cycle_unwritten(loop: Loop) -> None:
+    compiled = loop.compiled
+    compiled.io[kernel.IO_CLOSED] = 0.0
+    compiled.plan[kernel.HELD_TAU, 5] = math.nan
+    compiled.plan[kernel.STEP_SPEED, 5] = math.nan
+    compiled.image[kernel.THETA] = loop.loop.plan_q[4]
+    run_kernel(loop, "", 5, 4)
+    assert compiled.io[kernel.IO_STATUS] == kernel.NOT_A_NUMBER
+    assert compiled.io[kernel.IO_WRITTEN] == 0
+
+
+# --- the supervisor's rules ------------------------------------------------------------------
+
+
+def test_a_joint_past_its_limit_or_its_error_bound_is_out_of_bounds(loop: Loop) -> None:
+    compiled = loop.compiled
+    i = 0
+    limit = compiled.joint[kernel.ERROR_LIMIT, i]
+    compiled.image[kernel.THETA] = loop.loop.plan_q[0]
+    compiled.image[kernel.OMEGA] = loop.loop.plan_qd[0]
+    run_kernel(loop, "", 1, 0)
+    assert compiled.io[kernel.IO_STATUS] == kernel.OK
+    compiled.image[kernel.THETA, i] = loop.loop.plan_q[0][i] - 1.01 * limit
+    run_kernel(loop, "", 2, 0)
+    assert compiled.io[kernel.IO_STATUS] == kernel.OUT_OF_BOUNDS
+    assert compiled.image[kernel.MAX_ERROR, i] == pytest.approx(1.01 * limit)
+    theta, errors = compiled.record[kernel.POSITION].tolist(), compiled.record[kernel.ERROR]
+    reason = loop.loop._judge(theta, errors.tolist())
+    assert reason is not None and reason.startswith(f"{loop.drives[i].name}: ")
+
+
+def test_feedback_missing_for_more_than_the_timeout_names_the_first_such_drive(
+    loop: Loop,
+) -> None:
+    compiled = loop.compiled
+    compiled.image[kernel.THETA] = loop.loop.plan_q[0]
+    compiled.image[kernel.OMEGA] = loop.loop.plan_qd[0]
+    timeout = loop.robot.spec.stream.feedback_timeout_cycles
+    counts = [0] * len(loop.drives)
+    for cycle in range(1, timeout + 2):
+        # the second drive keeps reporting; the first falls silent
+        text = element(loop.drives[1].cyclic().tpdo1, struct.pack("<ii", counts[1], 0))
+        compiled.image[kernel.THETA, 0] = loop.loop.plan_q[0][0]
+        run_kernel(loop, text, cycle, 0)
+        assert compiled.io[kernel.IO_FEEDBACK_LATE] == 1.0
+        expected = kernel.FEEDBACK_MISSING if cycle > timeout else kernel.OK
+        if compiled.io[kernel.IO_STATUS] == kernel.OUT_OF_BOUNDS:  # the second's counts
+            compiled.image[kernel.THETA, 1] = loop.loop.plan_q[0][1]
+            continue
+        assert compiled.io[kernel.IO_STATUS] == expected, cycle
+    assert compiled.io[kernel.IO_STATUS_JOINT] == 0
+    assert compiled.image[kernel.STALE, 0] == timeout + 1
+
+
+def test_a_heartbeat_older_than_its_timeout_is_lost_and_none_yet_is_not(loop: Loop) -> None:
+    compiled = loop.compiled
+    compiled.image[kernel.THETA] = loop.loop.plan_q[0]
+    compiled.image[kernel.OMEGA] = loop.loop.plan_qd[0]
+    compiled.image[kernel.HEARTBEAT] = -math.inf  # none yet: not a loss
+    run_kernel(loop, tpdo1(loop, [0] * len(loop.drives), [0] * len(loop.drives)), 1, 0)
+    assert compiled.io[kernel.IO_STATUS] != kernel.HEARTBEAT_LOST
+    timeout = loop.drives[1].heartbeat_timeout
+    compiled.image[kernel.HEARTBEAT] = loop.network.clock()
+    compiled.image[kernel.HEARTBEAT, 1] = loop.network.clock() - 1.5 * timeout
+    compiled.image[kernel.THETA] = loop.loop.plan_q[0]
+    compiled.image[kernel.OMEGA] = loop.loop.plan_qd[0]
+    run_kernel(loop, tpdo1(loop, [0] * len(loop.drives), [0] * len(loop.drives)), 2, 0)
+    assert compiled.io[kernel.IO_STATUS] == kernel.HEARTBEAT_LOST
+    assert compiled.io[kernel.IO_STATUS_JOINT] == 1
+
+
+# --- the read: what the kernel takes, and what it leaves to the drives' decoders -------------
+
+
+def unusual_frames(made: Loop) -> list[str]:
+    """Elements the kernel must leave alone, each with what the Python path makes of it."""
+    first = made.drives[0].cyclic()
+    return [
+        element(0x80 + made.drives[0].node_id, bytes.fromhex("1023010000000000")),  # EMCY
+        element(first.tpdo2, struct.pack("<Hh", 0x0608, 0)),  # a changed statusword: fault
+        element(first.heartbeat, b"\x7f"),  # pre-operational
+        element(first.tpdo1, b"\x01\x02"),  # too short: undecodable
+        element(0x7FF, b"\x01"),  # nobody's
+        "< frame 181 1.0 0G >",  # not hex
+        "< error 20000004 1.0 >",  # an error frame
+        "garbage between elements ",
+        "< hi >",  # no frame
+        element(first.tpdo1, struct.pack("<ii", 7, -7), padded=False),
+    ]
+
+
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(data=st.data())
+def test_a_stream_cut_into_reads_anywhere_ends_as_the_python_reads_of_it(
+    relay: RelayHandle, data: st.DataObject
+) -> None:
+    twins = [enabled_loop(relay, "example_3a") for _ in range(2)]
+    try:
+        compiled_side, python_side = twins
+        n = len(compiled_side.drives)
+        pool = unusual_frames(compiled_side) + [
+            tpdo1(compiled_side, [3 * i + 1 for i in range(n)], [-5] * n),
+            element(compiled_side.drives[1].cyclic().heartbeat, b"\x05"),
+        ]
+        stream = "".join(data.draw(st.lists(st.sampled_from(pool), min_size=1, max_size=12)))
+        cuts = sorted(data.draw(st.lists(st.integers(0, len(stream)), max_size=6)))
+        reads = [stream[a:b] for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=True)]
+        compiled = compiled_side.compiled
+        kept = ""
+        for k, read in enumerate(reads):  # as the loop reads and keeps an open element
+            text = kept + read
+            run_kernel(compiled_side, text, k + 1, k)
+            spans = compiled.spans[: int(compiled.io[kernel.IO_SPANS])].tolist()
+            raw = text.encode("ascii")
+            for first, end in spans:
+                compiled_side.network.dispatch_text(raw[first:end].decode("ascii"))
+            kept = text[int(compiled.io[kernel.IO_CONSUMED]) :]
+            assert len(kept) <= MAX_PARTIAL
+        compiled.store(compiled.io[kernel.IO_NOW])
+        connection = python_side.network.connection
+        assert connection is not None
+        for read in reads:  # as Network.poll reads: the open element kept, then the read
+            python_side.network.dispatch_text(connection.partial + read)
+        for ours, theirs in zip(compiled_side.drives, python_side.drives, strict=True):
+            a, b = ours.feedback, theirs.feedback
+            assert (a.fault, a.state, a.updates) == (b.fault, b.state, b.updates)
+            assert ours.statusword == theirs.statusword
+            assert ours.nmt_state == theirs.nmt_state
+            if b.updates:
+                assert (a.position, a.velocity) == (b.position, b.velocity)
+        assert compiled_side.network.undecodable == python_side.network.undecodable
+        assert kept == connection.partial
+    finally:
+        for made in twins:
+            made.close()
+
+
+def test_a_fault_the_drives_decoders_find_in_a_span_is_the_drives_state(loop: Loop) -> None:
+    drive = loop.drives[0]
+    text = element(drive.cyclic().tpdo2, struct.pack("<Hh", 0x0608, 0))
+    run_kernel(loop, text)
+    compiled = loop.compiled
+    assert compiled.io[kernel.IO_SPANS] == 1 and compiled.io[kernel.IO_TAKEN] == 0
+    first, end = compiled.spans[0].tolist()
+    loop.network.dispatch_text(text[first:end])
+    assert drive.feedback.state is DriveState.FAULT and drive.fault() is not None
+    # the same statusword again is steady now: the kernel takes it
+    run_kernel(loop, text)
+    assert compiled.io[kernel.IO_SPANS] == 0 and compiled.io[kernel.IO_TAKEN] == 1
+
+
+def test_the_kernel_is_used_only_where_it_applies(relay: RelayHandle) -> None:
+    made = enabled_loop(relay, "example_3a")
+    try:
+        assert made.loop._compiled_cycle()[1] == "compiled"
+    finally:
+        made.close()
+    odrive = load_robot(CONFIGS / "odrive_arm.yaml")
+    bus = open_bus(
+        resolve_bus_options(
+            BusOptions(
+                interface="socketcand",
+                channel="kernel-odrive",
+                extra={"host": relay.host, "port": relay.port},
+            )
+        )
+    )
+    try:
+        network = Network(bus)
+        loop = StreamLoop(odrive, plan(odrive), network, build_drives(odrive, network))
+        compiled, word = loop._compiled_cycle()
+        assert compiled is None and word.startswith("python: ") and "odrive drive" in word
+    finally:
+        bus.shutdown()
+
+
+def test_no_numba_keeps_the_python_cycle(
+    relay: RelayHandle, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv(kernel.NO_NUMBA, "1")
+    robot = load_robot(CONFIGS / "example_3a.yaml")
+    bus = open_bus(
+        resolve_bus_options(
+            BusOptions(
+                interface="socketcand",
+                channel="kernel-no-numba",
+                extra={"host": relay.host, "port": relay.port},
+            )
+        )
+    )
+    try:
+        network = Network(bus)
+        loop = StreamLoop(robot, plan(robot), network, build_drives(robot, network))
+        assert loop._compiled_cycle() == (None, f"python: {kernel.NO_NUMBA}=1")
+    finally:
+        bus.shutdown()
+
+
+finite = st.floats(-10.0, 10.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    name=st.sampled_from(CIA402_CONFIGS),
+    values=st.lists(finite, min_size=13, max_size=13),
+    ahead=st.floats(0.0, 5e-3),
+)
+def test_the_compiled_law_is_computed_torque_to_the_last_bit(
+    name: str, values: list[float], ahead: float
+) -> None:
+    """Eq (6.3) on the state carried ahead, and eqs (5.16)-(5.17) with the gear loss: the
+    numba functions against ComputedTorque and MotorReferences."""
+    from manipulator.control import ComputedTorque, MotorReferences, ScalarDynamics
+    from manipulator.control_kernel import arm_constants, computed_torque, gear_table, motor_torque
+
+    robot = load_robot(CONFIGS / f"{name}.yaml")
+    dynamics = ScalarDynamics(robot.arm.parameters)
+    kp, kv = [values[0] ** 2, values[1] ** 2], [abs(values[2]), abs(values[3])]
+    law = ComputedTorque(dynamics, kp, kv)
+    alpha_d, omega_d, theta_d = values[4:6], values[6:8], values[8:10]
+    theta, omega, last = values[10:12], [values[12], -values[12]], [values[0], values[3]]
+    torque, acceleration, speeds = law(alpha_d, omega_d, theta_d, theta, omega, last, ahead)
+    compiled = computed_torque(
+        arm_constants(dynamics),
+        *kp,
+        *kv,
+        *alpha_d,
+        *omega_d,
+        *theta_d,
+        *theta,
+        *omega,
+        *last,
+        ahead,
+    )
+    assert list(compiled) == [*torque, *acceleration, *speeds]
+    references = MotorReferences(robot.joints, robot.spec.simulation.friction.smoothing)
+    gear = gear_table(references)
+    for smoothing in (references.smoothing, 0.0):
+        references.smoothing = smoothing
+        for i in range(2):
+            expected = references.motor_torque(i, torque[i], speeds[i], acceleration[i])
+            got = motor_torque(gear, i, torque[i], speeds[i], acceleration[i], smoothing)
+            assert got == expected
