@@ -13,11 +13,12 @@ run's length), closed loop (computed torque, eq 6.3):
    the recording `armdrive stream` makes by default (MCAP, its writer process; the
    recording issue's cost in the loop);
 2. armdrive across processes: `armdrive bus serve` and `armdrive sim-drives` in their own
-   processes, this process streaming through the relay; then, on the same connection, the
-   relay cycle's system calls alone (:func:`relay_floor`: what any loop through the relay
-   pays here, so that the rest of the row's CPU is armdrive's Python work), and the cycle's
-   essential work alone as flat Python (:func:`relay_essentials`: what a loop written for
-   this one arm pays here, so that the rest is the cost of armdrive's structure);
+   processes, this process streaming through the relay, its cycle compiled
+   (:mod:`drives.cycle_kernel`); then, on the same connection, the relay cycle's system
+   calls alone (:func:`relay_floor`: what any loop through the relay pays here, so that the
+   rest of the row's CPU is armdrive's own work), and the cycle's essential work alone as
+   flat Python (:func:`relay_essentials`: what a loop written in Python for this one arm
+   pays here); and the same run with armdrive's cycle in Python (``ARMDRIVE_NO_NUMBA=1``);
 3. the anchor: the same SYNC + RPDO/TPDO cycle driven with the ``canopen`` library (a
    canopen ``Network`` and ``RemoteNode`` per drive, its PDO maps written to the simulated
    drives over SDO, ``sleep`` to each deadline, the same control law), against the same
@@ -39,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import re
 import subprocess
 import sys
@@ -411,6 +413,8 @@ def ours(robot: Robot, bus: Any = None, record: Path | None = None) -> dict[str,
         print(f"    (stopped: {summary.faults[0].reason})")
     if not summary.scheduling.startswith("SCHED_FIFO"):
         print(f"    (scheduling: {summary.scheduling})")
+    if bus is not None:
+        print(f"    (cycle: {summary.cycle})")
     return {
         "missed": 100.0 * summary.missed_deadlines / summary.planned_cycles,
         "missed_wake": 100.0 * summary.late_wakes / summary.planned_cycles,
@@ -428,6 +432,18 @@ def ours(robot: Robot, bus: Any = None, record: Path | None = None) -> dict[str,
         "completed": float(summary.completed),  # every planned cycle ran: none skipped
         "faulted": float(bool(summary.faults)),
     }
+
+
+def ours_in_python(robot: Robot, bus: Any) -> dict[str, float]:
+    """:func:`ours` with the relay cycle in Python (``ARMDRIVE_NO_NUMBA=1``): what the
+    compiled cycle (drives.cycle_kernel) saves."""
+    from drives.cycle_kernel import NO_NUMBA
+
+    os.environ[NO_NUMBA] = "1"
+    try:
+        return ours(robot, bus)
+    finally:
+        del os.environ[NO_NUMBA]
 
 
 class Relay:
@@ -665,6 +681,7 @@ def main() -> None:
     # rest in the start pose (the drives keep the arm where the last run left it).
     for label, loop in (
         ("armdrive, through the relay", ours),
+        ("armdrive, relay, Python cycle", ours_in_python),
         ("canopen (anchor), relay", canopen_anchor),
     ):
         relay = Relay(CONFIG, args.seconds)
@@ -677,15 +694,15 @@ def main() -> None:
                     "    the relay cycle's system calls alone (sleep, CPU clock, one read of "
                     f"{calls['bytes_read']:.0f} bytes a cycle, one write of the cycle's three "
                     f"frames, two quick-ACK re-arms): {calls['cpu_loop'] * 1e6:.0f} us of CPU "
-                    f"a cycle; armdrive's Python work on top: "
+                    f"a cycle; armdrive's own work on top: "
                     f"{(rows[label]['cpu_loop'] - calls['cpu_loop']) * 1e6:.0f} us"
                 )
                 flat = relay_essentials(bus, robot, min(args.seconds, 10.0))
                 print(
                     "    the cycle's essential work alone, as flat Python (those system calls, "
                     "the parse, the supervisor's rules, eq 6.3, the encoding; no structure): "
-                    f"{flat * 1e6:.0f} us of CPU a cycle; armdrive's structure on top: "
-                    f"{(rows[label]['cpu_loop'] - flat) * 1e6:.0f} us"
+                    f"{flat * 1e6:.0f} us of CPU a cycle; armdrive's compiled cycle against "
+                    f"it: {(rows[label]['cpu_loop'] - flat) * 1e6:+.0f} us"
                 )
             bus.shutdown()
         finally:

@@ -383,20 +383,13 @@ def _write(joint, image, heads, tx, sync_length) -> int:
     return o
 
 
-@jit
-def exchange(rx, routes, joint, image, record, plan, arm, gear, heads, tx, spans, taken, io):
-    """One cycle (module docstring) on the read rx[:io[IO_LENGTH]]; its results in ``io``,
-    ``image``, ``record``, ``spans``, ``taken`` and tx[:io[IO_WRITTEN]] (0: nothing to write,
-    the cycle stops)."""
-    now = io[IO_NOW]
-    consumed, count, kept = _read(rx, int(io[IO_LENGTH]), routes, joint, image, now, spans, taken)
-    io[IO_CONSUMED] = consumed
-    io[IO_SPANS] = count
-    io[IO_TAKEN] = kept
-    io[IO_WRITTEN] = 0
+@inline
+def _command(joint, image, record, plan, arm, gear, io) -> None:
+    """The supervisor's rules on the image, then (if they hold) the law and every drive's
+    reference: the cycle's results in ``io``, ``image`` and ``record``."""
     k = int(io[IO_K])
     status, which, late = _judge(
-        joint, image, record, plan, int(io[IO_PREVIOUS]), io[IO_TIMEOUT_CYCLES], now
+        joint, image, record, plan, int(io[IO_PREVIOUS]), io[IO_TIMEOUT_CYCLES], io[IO_NOW]
     )
     io[IO_STATUS] = status
     io[IO_STATUS_JOINT] = which
@@ -467,62 +460,85 @@ def exchange(rx, routes, joint, image, record, plan, arm, gear, heads, tx, spans
                 io[IO_STATUS] = NOT_A_NUMBER
                 io[IO_STATUS_JOINT] = i
                 return
-    io[IO_WRITTEN] = _write(joint, image, heads, tx, int(io[IO_SYNC_LENGTH]))
+
+
+@jit
+def exchange(rx, routes, joint, image, record, plan, arm, gear, heads, tx, spans, taken, io):
+    """The whole relay cycle (module docstring) on the read rx[:io[IO_LENGTH]]; its results
+    in ``io``, ``image``, ``record``, ``spans``, ``taken`` and tx[:io[IO_WRITTEN]] (0:
+    nothing to write, the cycle stops)."""
+    consumed, count, kept = _read(
+        rx, int(io[IO_LENGTH]), routes, joint, image, io[IO_NOW], spans, taken
+    )
+    io[IO_CONSUMED] = consumed
+    io[IO_SPANS] = count
+    io[IO_TAKEN] = kept
+    io[IO_WRITTEN] = 0
+    _command(joint, image, record, plan, arm, gear, io)
+    if io[IO_STATUS] == OK:
+        io[IO_WRITTEN] = _write(joint, image, heads, tx, int(io[IO_SYNC_LENGTH]))
+
+
+@jit
+def command(joint, image, record, plan, arm, gear, io):
+    """The rules, the law and the references of a cycle whose frames the drives' own
+    decoders and encoders take: image[THETA], [OMEGA], [UPDATES] and [HEARTBEAT] set from
+    their feedback; each drive's reference, clamped, in record[SENT] (io[IO_STATUS] OK)."""
+    _command(joint, image, record, plan, arm, gear, io)
 
 
 # --- the loop's side ---------------------------------------------------------------------------
 
-NO_NUMBA = "ARMDRIVE_NO_NUMBA"  # set to 1: the Python cycle, always
+NO_NUMBA = "ARMDRIVE_NO_NUMBA"  # set to 1: numba nowhere (the plant's numpy, this cycle's Python)
+PYTHON_CYCLE = "ARMDRIVE_PYTHON_CYCLE"  # set to 1: this cycle in Python (the plant compiled)
 
 
 def unsupported(loop: StreamLoop) -> str | None:
-    """Why ``loop`` runs its cycles in Python (None: :func:`exchange` runs them)."""
-    from drives.cia402 import Cia402Drive
-
-    if os.environ.get(NO_NUMBA) == "1":
-        return f"{NO_NUMBA}=1"
-    if loop.network.connection is None:
-        return "not on python-can's socketcand client (the kernel reads its stream)"
-    for drive in loop.drives.drives:
-        if not isinstance(drive, Cia402Drive):
-            return f"{drive.name} is a {drive.protocol} drive (the kernel knows CiA 402)"
+    """Why ``loop`` runs its cycles wholly in Python (None: :func:`command` or
+    :func:`exchange` runs their rules and law)."""
+    for switch in (NO_NUMBA, PYTHON_CYCLE):
+        if os.environ.get(switch) == "1":
+            return f"{switch}=1"
     if loop.mode == "closed" and len(loop.drives.drives) != 2:
         return f"{len(loop.drives.drives)} joints in closed mode (the law is the two-link form)"
     return None
 
 
-class CompiledCycle:
-    """The arrays :func:`exchange` works on, built from a loop's drives and plan before the
-    drives start (with the kernel compiled, or loaded from numba's cache: a gap between the
-    drives' start-up and the first cycle would leave them unclocked), completed by
-    :meth:`load` once they are enabled; the image is put back into the drives' feedback and
-    counters by :meth:`store` when the loop ends."""
+def partial(loop: StreamLoop) -> str | None:
+    """Why ``loop``'s frames are read and written in Python around :func:`command`, where
+    :func:`exchange` would take the whole cycle (None: it does)."""
+    from drives.cia402 import Cia402Drive
 
-    def __init__(self, loop: StreamLoop) -> None:
-        from drives.cia402 import Cia402Drive
+    if loop.network.connection is None:
+        return "not on python-can's socketcand client"
+    for drive in loop.drives.drives:
+        if not isinstance(drive, Cia402Drive):
+            return f"{drive.name} is a {drive.protocol} drive"
+    return None
+
+
+class CompiledCycle:
+    """The arrays the kernel works on, built from a loop's drives and plan before the drives
+    start (with the kernel compiled, or loaded from numba's cache: a gap between the drives'
+    start-up and the first cycle would leave them unclocked), completed by :meth:`load` once
+    they are enabled; the image is put back into the drives' feedback and counters by
+    :meth:`store` when the loop ends. ``whole``: the relay's whole cycle (:func:`exchange`,
+    CiA 402 drives on a socketcand connection), else the rules and the law
+    (:func:`command`) for drives of any protocol on any bus."""
+
+    def __init__(self, loop: StreamLoop, whole: bool) -> None:
         from manipulator.control_kernel import arm_constants, gear_table
 
         drives = loop.drives.drives
         n = len(drives)
-        pdos: list[CyclicPdos] = [cast(Cia402Drive, d).cyclic() for d in drives]
+        self.whole = whole
         self.drives = drives
-        self.pdos = pdos
         self.routes = np.full(0x800, NO_ROUTE, dtype=np.int64)
         joint = np.zeros((JOINT, n))
-        heads = np.zeros((n + 1, HEAD), dtype=np.uint8)
         kinds = {"torque": TORQUE, "current": CURRENT, "velocity": VELOCITY}
-        for i, (drive, pdo) in enumerate(zip(drives, pdos, strict=True)):
-            for can_id, kind in (
-                (pdo.tpdo1, ROUTE_TPDO1),
-                (pdo.tpdo2, ROUTE_TPDO2),
-                (pdo.heartbeat, ROUTE_HEARTBEAT),
-            ):
-                self.routes[can_id] = i * ROUTE_KINDS + kind
+        for i, drive in enumerate(drives):
             low, high = loop.position_limits[i] or (-math.inf, math.inf)
             error_limit = loop.following_limit[i] if loop.is_stepper[i] else loop.error_limit[i]
-            joint[:, i] = 0.0
-            joint[RAD_PER_COUNT, i] = pdo.rad_per_count
-            joint[RAD_S_PER_UNIT, i] = pdo.rad_s_per_velocity_unit
             joint[RATIO, i] = drive.gear_ratio
             joint[LOWEST, i], joint[HIGHEST, i] = low, high
             joint[ERROR_LIMIT, i] = error_limit
@@ -530,14 +546,11 @@ class CompiledCycle:
             joint[LIMIT, i] = drive.reference_limit
             joint[KIND, i] = kinds[drive.reference_kind]
             joint[KP, i], joint[KV, i] = loop.kp[i], loop.kv[i]
-            joint[DATA_BYTES, i] = pdo.rpdo1_size
-            head = f"< send {pdo.rpdo1:03X} {pdo.rpdo1_size:X}".encode("ascii")
-            heads[i, : len(head)] = np.frombuffer(head, dtype=np.uint8)
-            joint[HEAD_LENGTH, i] = len(head)
-        sync = f"< send {pdos[0].sync:03X} 0  >".encode("ascii")
-        heads[n, : len(sync)] = np.frombuffer(sync, dtype=np.uint8)
+            # the drive encodes the clamped reference itself: no scale, no integer range
+            joint[SCALE, i] = 1.0
+            joint[RANGE_LOW, i], joint[RANGE_HIGH, i] = -math.inf, math.inf
         self.joint = joint
-        self.heads = heads
+        self.heads = np.zeros((n + 1, HEAD), dtype=np.uint8)
         self.arm = arm_constants(loop.dynamics) if loop.dynamics.n == 2 else np.zeros(7)
         self.gear = gear_table(loop.references)
         trajectory = loop.trajectory
@@ -561,40 +574,71 @@ class CompiledCycle:
         self.io[IO_CLOSED] = loop.mode == "closed"
         self.io[IO_TIMEOUT_CYCLES] = loop.robot.spec.stream.feedback_timeout_cycles
         self.io[IO_SMOOTHING] = loop.references.smoothing
-        self.io[IO_SYNC_LENGTH] = len(sync)
         self.spans = np.zeros((SPANS, 2), dtype=np.int64)
         self.taken = np.zeros((SPANS, 2), dtype=np.int64)
-        self.rx = bytearray(65536 + 4096)
+        self.rx = bytearray(65536 + 4096 if whole else 0)
         self.rx_array = np.frombuffer(self.rx, dtype=np.uint8)
-        self.tx = np.zeros(TX, dtype=np.uint8)
+        self.tx = np.zeros(TX if whole else 0, dtype=np.uint8)
+        if whole:
+            self._route(loop)
+
+    def _route(self, loop: StreamLoop) -> None:
+        """The relay's whole cycle: the ids the kernel decodes, the units it decodes with,
+        the heads of the ``< send >`` elements it writes."""
+        from drives.cia402 import Cia402Drive
+
+        joint, heads = self.joint, self.heads
+        pdos: list[CyclicPdos] = [cast(Cia402Drive, d).cyclic() for d in self.drives]
+        for i, pdo in enumerate(pdos):
+            for can_id, kind in (
+                (pdo.tpdo1, ROUTE_TPDO1),
+                (pdo.tpdo2, ROUTE_TPDO2),
+                (pdo.heartbeat, ROUTE_HEARTBEAT),
+            ):
+                self.routes[can_id] = i * ROUTE_KINDS + kind
+            joint[RAD_PER_COUNT, i] = pdo.rad_per_count
+            joint[RAD_S_PER_UNIT, i] = pdo.rad_s_per_velocity_unit
+            joint[DATA_BYTES, i] = pdo.rpdo1_size
+            head = f"< send {pdo.rpdo1:03X} {pdo.rpdo1_size:X}".encode("ascii")
+            heads[i, : len(head)] = np.frombuffer(head, dtype=np.uint8)
+            joint[HEAD_LENGTH, i] = len(head)
+        sync = f"< send {pdos[0].sync:03X} 0  >".encode("ascii")
+        heads[len(pdos), : len(sync)] = np.frombuffer(sync, dtype=np.uint8)
+        self.io[IO_SYNC_LENGTH] = len(sync)
 
     def load(self) -> None:
-        """What the enabled drives send and decode with (their rated torque read, their
-        controlword), and the image from their feedback as the Python cycles left it."""
+        """The image from the enabled drives' feedback, as the Python cycles left it; for
+        the whole cycle, also what the drives send and decode with (their rated torque read,
+        their controlword, their last statusword)."""
         from drives.cia402 import Cia402Drive
 
         joint, image = self.joint, self.image
-        self.pdos = [cast(Cia402Drive, drive).cyclic() for drive in self.drives]
-        for i, (drive, pdo) in enumerate(zip(self.drives, self.pdos, strict=True)):
-            joint[SCALE, i] = pdo.reference_scale
-            joint[RANGE_LOW, i], joint[RANGE_HIGH, i] = pdo.reference_range
-            joint[CONTROLWORD, i] = pdo.controlword
-            joint[NEWTON_METRE_PER_PER_MILLE, i] = pdo.newton_metre_per_per_mille
+        for i, drive in enumerate(self.drives):
             feedback = drive.feedback
             image[THETA, i] = feedback.position
             image[OMEGA, i] = feedback.velocity
             image[TORQUE_ACTUAL, i] = feedback.torque
             image[UPDATES, i] = image[LAST_UPDATES, i] = feedback.updates
             image[HEARTBEAT, i] = feedback.heartbeat
-            image[STATUSWORD, i] = -1.0 if pdo.statusword is None else pdo.statusword
             image[CLAMPED, i] = drive.counters.clamped
             image[COMMANDS, i] = drive.counters.commands
+            if self.whole:
+                pdo = cast(Cia402Drive, drive).cyclic()
+                joint[SCALE, i] = pdo.reference_scale
+                joint[RANGE_LOW, i], joint[RANGE_HIGH, i] = pdo.reference_range
+                joint[CONTROLWORD, i] = pdo.controlword
+                joint[NEWTON_METRE_PER_PER_MILLE, i] = pdo.newton_metre_per_per_mille
+                image[STATUSWORD, i] = -1.0 if pdo.statusword is None else pdo.statusword
 
     def store(self, now: float) -> None:
         """The image back into the drives' feedback and counters (``now``: the stamp of the
-        feedback it took)."""
+        feedback it took); the rules-and-law cycle's feedback is the drives' own already."""
         image = self.image
         for i, drive in enumerate(self.drives):
+            drive.counters.clamped = int(image[CLAMPED, i])
+            drive.counters.commands = int(image[COMMANDS, i])
+            if not self.whole:
+                continue
             feedback = drive.feedback
             if int(image[UPDATES, i]) != feedback.updates:
                 feedback.position = float(image[THETA, i])
@@ -603,28 +647,26 @@ class CompiledCycle:
                 feedback.updates = int(image[UPDATES, i])
             feedback.torque = float(image[TORQUE_ACTUAL, i])
             feedback.heartbeat = max(feedback.heartbeat, float(image[HEARTBEAT, i]))
-            drive.counters.clamped = int(image[CLAMPED, i])
-            drive.counters.commands = int(image[COMMANDS, i])
 
     def warm(self) -> None:
-        """Compile (or load from numba's cache) before the first cycle: an empty read."""
+        """Compile (or load from numba's cache) before the first cycle, on copies."""
         io = self.io.copy()
         io[IO_LENGTH] = 0
-        exchange(
-            self.rx_array,
-            self.routes,
-            self.joint,
-            self.image.copy(),
-            self.record.copy(),
-            self.plan,
-            self.arm,
-            self.gear,
-            self.heads,
-            self.tx.copy(),
-            self.spans.copy(),
-            self.taken.copy(),
-            io,
-        )
+        image, record = self.image.copy(), self.record.copy()
+        arrays = (self.joint, image, record, self.plan, self.arm, self.gear)
+        if self.whole:
+            exchange(
+                self.rx_array,
+                self.routes,
+                *arrays,
+                self.heads,
+                self.tx.copy(),
+                self.spans.copy(),
+                self.taken.copy(),
+                io,
+            )
+        else:
+            command(*arrays, io)
 
     # --- taps (a recording): the frames as can.Message objects, only when one listens --------
 

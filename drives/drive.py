@@ -460,6 +460,11 @@ class Drive(ABC):
         self._send_reference(clamped)
         return clamped
 
+    def send_clamped(self, value: float) -> None:
+        """Send a reference already clamped to :attr:`reference_limit` and counted (the
+        compiled cycle's, :mod:`drives.cycle_kernel`)."""
+        self._send_reference(value)
+
     def _feedback(self, motor_position: float, motor_velocity: float, motor_torque: float) -> None:
         """Record feedback given motor side in SI (rad, rad/s, N*m)."""
         feedback = self.feedback

@@ -298,10 +298,10 @@ class StreamLoop:
             self._stop_all(summary)
             return summary
         with realtime(self.robot.spec.stream.realtime_priority) as scheduling:
-            if compiled is None:
-                cycles, cpu, guest = self._cycles(summary, lateness, compute)
-            else:
+            if compiled is not None and compiled.whole:
                 cycles, cpu, guest = self._compiled_cycles(summary, lateness, compute, compiled)
+            else:
+                cycles, cpu, guest = self._cycles(summary, lateness, compute, compiled)
             summary.cycles = cycles
             self._stop_all(summary)  # still at the loop's priority
         summary.scheduling = scheduling
@@ -313,10 +313,17 @@ class StreamLoop:
         return summary
 
     def _cycles(
-        self, summary: StreamSummary, lateness: np.ndarray, compute: np.ndarray
+        self,
+        summary: StreamSummary,
+        lateness: np.ndarray,
+        compute: np.ndarray,
+        compiled: CompiledCycle | None = None,
     ) -> tuple[int, float, float]:
         """The cycles of :meth:`run`: returns how many ran, the CPU seconds of this thread
-        over them, and those of the simulated drives answered in it."""
+        over them, and those of the simulated drives answered in it. ``compiled``: the
+        supervisor's rules, the law and the references in one call of
+        :func:`drives.cycle_kernel.command` on the drives' decoded feedback, the frames
+        decoded and sent by the drives as in Python."""
         n = len(self.drives.drives)
         samples = len(self.plan_t)
         last_updates = [d.feedback.updates for d in self.drives.drives]
@@ -340,6 +347,21 @@ class StreamLoop:
             )
         ]
         timeout_cycles = self.robot.spec.stream.feedback_timeout_cycles
+        if compiled is not None:
+            from drives import cycle_kernel as kernel
+
+            command = kernel.command
+            io, record = compiled.io, compiled.record
+            joint, image, plan, arm, gear = (
+                compiled.joint,
+                compiled.image,
+                compiled.plan,
+                compiled.arm,
+                compiled.gear,
+            )
+            image_theta, image_omega = image[kernel.THETA], image[kernel.OMEGA]
+            image_updates, image_heartbeat = image[kernel.UPDATES], image[kernel.HEARTBEAT]
+            compiled.load()
         tighten_timer_slack()
         # No cyclic garbage collection during the run: a collection pauses every thread for
         # milliseconds, and the loop's per-cycle objects are freed by reference counting.
@@ -381,73 +403,104 @@ class StreamLoop:
             lateness[k] = late
             # 1. feedback, 2. the supervisor. The feedback is the state at the previous
             # cycle's SYNC (or step): the error is judged against the plan at that instant.
-            # Each rule is judged here inline, and its message made (by drive.fault() or
-            # _judge) only once it is broken: a call per rule and drive costs the loop
-            # several times its warm price after every sleep.
-            measured = self.plan_q[previous]
-            theta = []
-            omega = []
-            errors = []
-            reason = "stop requested (Ctrl-C / SIGTERM)" if stop_requested() else None
-            feedback_late = False
-            out_of_bounds = False
             now = network_clock()  # the clock heartbeats are stamped by
-            for i, drive in enumerate(drives):
-                feedback = drive.feedback
-                position = feedback.position
-                theta.append(position)
-                omega.append(feedback.velocity)
-                error = measured[i] - position
-                errors.append(error)
-                if abs(error) > max_error[i]:
-                    max_error[i] = abs(error)
-                if not lowest[i] <= position <= highest[i] or abs(error) > error_limit[i]:
-                    out_of_bounds = True
-                updates = feedback.updates
-                if updates == last_updates[i]:
-                    stale[i] += 1
-                    feedback_late = True
-                else:
-                    stale[i] = 0
-                    last_updates[i] = updates
-                if reason is None and (
-                    feedback.fault is not None
-                    or feedback.state is faulted
-                    or now - feedback.heartbeat > drive.heartbeat_timeout
-                ):
-                    reason = drive.fault()  # None until the first heartbeat
-                if reason is None and stale[i] > timeout_cycles:
-                    reason = f"{drive.name}: feedback missing for {stale[i]} cycles"
-            q_d = self.plan_q[k]
-            if reason is None and out_of_bounds:
-                reason = self._judge(theta, errors)
-            if reason is not None:
-                self._fault(summary, k, reason)
-                break
-            # 3. the reference, 4. the frames
-            if self.mode == "closed":
-                # The feedback is a period old (the state at the last SYNC): carried forward
-                # to this cycle's start with the acceleration last commanded, so that eq
-                # (6.3) acts on the state its torque will meet.
-                torque, acceleration, speeds = self.law(
-                    self.plan_qdd[k],
-                    self.plan_qd[k],
-                    q_d,
-                    theta,
-                    omega,
-                    last_acceleration,
-                    (k - previous) * period if cycles else 0.0,
-                )
-                last_acceleration = acceleration
+            if compiled is not None:  # 2.-3. in one compiled call, 4. by the drives
+                faulty = False
+                for i, drive in enumerate(drives):
+                    feedback = drive.feedback
+                    image_theta[i] = feedback.position
+                    image_omega[i] = feedback.velocity
+                    image_updates[i] = feedback.updates
+                    image_heartbeat[i] = feedback.heartbeat
+                    if feedback.fault is not None or feedback.state is faulted:
+                        faulty = True
+                io[kernel.IO_K] = k
+                io[kernel.IO_PREVIOUS] = previous
+                io[kernel.IO_AHEAD] = (k - previous) * period if cycles else 0.0
+                io[kernel.IO_NOW] = now
+                command(joint, image, record, plan, arm, gear, io)
+                reason = None
+                if stop_requested():
+                    reason = "stop requested (Ctrl-C / SIGTERM)"
+                elif faulty or io[kernel.IO_STATUS] != kernel.OK:
+                    reason = self._compiled_reason(compiled, now)
+                if reason is not None:
+                    self._fault(summary, k, reason)
+                    break
+                sent, torque, theta, omega, errors = record.tolist()
+                try:
+                    self._send_clamped(sent)
+                except DriveError as exc:
+                    self._fault(summary, k, str(exc))
+                    break
+                feedback_late = bool(io[kernel.IO_FEEDBACK_LATE])
             else:
-                acceleration = self.held_qdd[k]
-                torque = self.held_tau[k]
-                speeds = self.held_qd[k]
-            try:
-                sent = self._send(torque, speeds, acceleration, self.step_speed[k])
-            except DriveError as exc:
-                self._fault(summary, k, str(exc))
-                break
+                # Each rule is judged here inline, and its message made (by drive.fault() or
+                # _judge) only once it is broken: a call per rule and drive costs the loop
+                # several times its warm price after every sleep.
+                measured = self.plan_q[previous]
+                theta = []
+                omega = []
+                errors = []
+                reason = "stop requested (Ctrl-C / SIGTERM)" if stop_requested() else None
+                feedback_late = False
+                out_of_bounds = False
+                for i, drive in enumerate(drives):
+                    feedback = drive.feedback
+                    position = feedback.position
+                    theta.append(position)
+                    omega.append(feedback.velocity)
+                    error = measured[i] - position
+                    errors.append(error)
+                    if abs(error) > max_error[i]:
+                        max_error[i] = abs(error)
+                    if not lowest[i] <= position <= highest[i] or abs(error) > error_limit[i]:
+                        out_of_bounds = True
+                    updates = feedback.updates
+                    if updates == last_updates[i]:
+                        stale[i] += 1
+                        feedback_late = True
+                    else:
+                        stale[i] = 0
+                        last_updates[i] = updates
+                    if reason is None and (
+                        feedback.fault is not None
+                        or feedback.state is faulted
+                        or now - feedback.heartbeat > drive.heartbeat_timeout
+                    ):
+                        reason = drive.fault()  # None until the first heartbeat
+                    if reason is None and stale[i] > timeout_cycles:
+                        reason = f"{drive.name}: feedback missing for {stale[i]} cycles"
+                q_d = self.plan_q[k]
+                if reason is None and out_of_bounds:
+                    reason = self._judge(theta, errors)
+                if reason is not None:
+                    self._fault(summary, k, reason)
+                    break
+                # 3. the reference, 4. the frames
+                if self.mode == "closed":
+                    # The feedback is a period old (the state at the last SYNC): carried forward
+                    # to this cycle's start with the acceleration last commanded, so that eq
+                    # (6.3) acts on the state its torque will meet.
+                    torque, acceleration, speeds = self.law(
+                        self.plan_qdd[k],
+                        self.plan_qd[k],
+                        q_d,
+                        theta,
+                        omega,
+                        last_acceleration,
+                        (k - previous) * period if cycles else 0.0,
+                    )
+                    last_acceleration = acceleration
+                else:
+                    acceleration = self.held_qdd[k]
+                    torque = self.held_tau[k]
+                    speeds = self.held_qd[k]
+                try:
+                    sent = self._send(torque, speeds, acceleration, self.step_speed[k])
+                except DriveError as exc:
+                    self._fault(summary, k, str(exc))
+                    break
             done = clock()
             compute[k] = done - start
             # Missed: the command went out, or the feedback it answers arrived, more than a
@@ -492,6 +545,9 @@ class StreamLoop:
                 break
         cpu = time.thread_time() - cpu_start
         guest = self.guest_cpu() - guest_start
+        if compiled is not None:
+            compiled.store(network_clock())
+            max_error[:] = compiled.image[kernel.MAX_ERROR].tolist()
         if cycles:
             summary.wake_delay_max = wake_delay_max
         if collecting:
@@ -501,9 +557,8 @@ class StreamLoop:
     def _compiled_cycle(self) -> tuple[CompiledCycle | None, str]:
         """The compiled cycle of :mod:`drives.cycle_kernel` for this loop, compiled (or loaded
         from numba's cache) now, before the drives start, and the summary's word for it;
-        None and why not where the cycles run in Python."""
-        if self.network.connection is None:
-            return None, "python: not on python-can's socketcand client"
+        None and why not where the cycles run in Python. ``compiled``: the relay's whole
+        cycle; ``compiled rules and law``: the frames read and written in Python."""
         try:
             from drives import cycle_kernel
         except ImportError as error:  # numba missing
@@ -511,9 +566,12 @@ class StreamLoop:
         reason = cycle_kernel.unsupported(self)
         if reason is not None:
             return None, f"python: {reason}"
-        compiled = cycle_kernel.CompiledCycle(self)
+        partial = cycle_kernel.partial(self)
+        compiled = cycle_kernel.CompiledCycle(self, whole=partial is None)
         compiled.warm()
-        return compiled, "compiled"
+        if partial is None:
+            return compiled, "compiled"
+        return compiled, f"compiled rules and law (frames in Python: {partial})"
 
     def _compiled_cycles(
         self,
@@ -527,9 +585,6 @@ class StreamLoop:
         references and counts, and the frames the kernel leaves dispatched by the drives'
         own decoders before anything is written."""
         from drives.cycle_kernel import (
-            ERROR,
-            FEEDBACK_MISSING,
-            HEARTBEAT_LOST,
             IO_AHEAD,
             IO_CONSUMED,
             IO_FEEDBACK_LATE,
@@ -539,15 +594,10 @@ class StreamLoop:
             IO_PREVIOUS,
             IO_SPANS,
             IO_STATUS,
-            IO_STATUS_JOINT,
             IO_TAKEN,
             IO_WRITTEN,
             MAX_ERROR,
-            NOT_A_NUMBER,
             OK,
-            OUT_OF_BOUNDS,
-            POSITION,
-            STALE,
             exchange,
         )
         from drives.socketcand_client import MAX_PARTIAL
@@ -664,30 +714,11 @@ class StreamLoop:
                 rx[:keep] = rx[consumed:length]
             # 2. the supervisor: a stop request first, then per drive in order a fault its
             # decoders found or a rule the kernel judged, then the limits.
-            status = int(io[IO_STATUS])
             if stop_requested():
                 reason = "stop requested (Ctrl-C / SIGTERM)"
-            elif check_faults or status != OK:
+            elif check_faults or io[IO_STATUS] != OK:
                 check_faults = False
-                per_drive = status in (HEARTBEAT_LOST, FEEDBACK_MISSING)
-                which = int(io[IO_STATUS_JOINT]) if per_drive else len(drives) - 1
-                for drive in drives[: which + 1]:
-                    feedback = drive.feedback
-                    if feedback.fault is not None or feedback.state is DriveState.FAULT:
-                        reason = drive.fault()
-                        break
-                else:
-                    if status == HEARTBEAT_LOST:
-                        compiled.store(now)
-                        reason = drives[which].fault()
-                    elif status == FEEDBACK_MISSING:
-                        stale = int(image[STALE, which])
-                        reason = f"{drives[which].name}: feedback missing for {stale} cycles"
-                    elif status == OUT_OF_BOUNDS:
-                        rows = record.tolist()
-                        reason = self._judge(rows[POSITION], rows[ERROR])
-                    elif status == NOT_A_NUMBER:
-                        reason = "reference is NaN"
+                reason = self._compiled_reason(compiled, now)
             if reason is not None:
                 self._fault(summary, k, reason)
                 break
@@ -742,6 +773,35 @@ class StreamLoop:
             gc.enable()
         return cycles, cpu, guest
 
+    def _compiled_reason(self, compiled: CompiledCycle, now: float) -> str | None:
+        """Why a compiled cycle stops, as the Python cycle judges it: per drive in order, a
+        fault its decoders found (drive.fault()) or the rule the kernel found broken for it
+        (a lost heartbeat, missing feedback), then the limits (:meth:`_judge`), then a
+        reference that is NaN; None if nothing is wrong."""
+        from drives import cycle_kernel as kernel
+
+        drives = self.drives.drives
+        io = compiled.io
+        status = int(io[kernel.IO_STATUS])
+        per_drive = status in (kernel.HEARTBEAT_LOST, kernel.FEEDBACK_MISSING)
+        which = int(io[kernel.IO_STATUS_JOINT]) if per_drive else len(drives) - 1
+        for drive in drives[: which + 1]:
+            feedback = drive.feedback
+            if feedback.fault is not None or feedback.state is DriveState.FAULT:
+                return drive.fault()
+        if status == kernel.HEARTBEAT_LOST:
+            compiled.store(now)
+            return drives[which].fault()
+        if status == kernel.FEEDBACK_MISSING:
+            stale = int(compiled.image[kernel.STALE, which])
+            return f"{drives[which].name}: feedback missing for {stale} cycles"
+        if status == kernel.OUT_OF_BOUNDS:
+            rows = compiled.record.tolist()
+            return self._judge(rows[kernel.POSITION], rows[kernel.ERROR])
+        if status == kernel.NOT_A_NUMBER:
+            return "reference is NaN"
+        return None
+
     def _judge(self, theta: list[float], errors: list[float]) -> str | None:
         """Limits the measured state must stay within (the supervisor's per-joint rules)."""
         for i, drive in enumerate(self.drives.drives):
@@ -788,6 +848,15 @@ class StreamLoop:
             for cls, group in self.drives.by_protocol.items():
                 cls.end_of_cycle(self.network, group)
         return sent
+
+    def _send_clamped(self, sent: list[float]) -> None:
+        """:meth:`_send` of references the compiled cycle has made, clamped and counted:
+        each drive's, then the cycle frames of each protocol, in one batch."""
+        with self.network.batch():
+            for drive, value in zip(self.drives.drives, sent, strict=True):
+                drive.send_clamped(value)
+            for cls, group in self.drives.by_protocol.items():
+                cls.end_of_cycle(self.network, group)
 
     def _fault(self, summary: StreamSummary, cycle: int, reason: str) -> None:
         summary.faults.append(Fault(cycle, self.plan_t[min(cycle, len(self.plan_t) - 1)], reason))

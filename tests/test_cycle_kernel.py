@@ -71,7 +71,7 @@ def enabled_loop(relay: RelayHandle, name: str, mode: str = "closed") -> Loop:
     network = Network(bus)
     drive_set = build_drives(robot, network)
     loop = StreamLoop(robot, plan(robot), network, drive_set, mode)
-    assert kernel.unsupported(loop) is None
+    assert kernel.unsupported(loop) is None and kernel.partial(loop) is None
     drives = [drive for drive in drive_set.drives if isinstance(drive, Cia402Drive)]
     for drive in drives:  # what start-up leaves: the rated torque read, operation enabled
         drive._set_rated_torque(_rated_torque(drive.joint))
@@ -81,7 +81,7 @@ def enabled_loop(relay: RelayHandle, name: str, mode: str = "closed") -> Loop:
         drive._running = True
     written: list[str] = []
     network._write_raw = written.append  # the Python cycle's write, kept
-    compiled = kernel.CompiledCycle(loop)
+    compiled = kernel.CompiledCycle(loop, whole=True)
     compiled.load()
     return Loop(robot, loop, network, drives, compiled, written)
 
@@ -418,7 +418,8 @@ def test_the_kernel_is_used_only_where_it_applies(relay: RelayHandle) -> None:
         network = Network(bus)
         loop = StreamLoop(odrive, plan(odrive), network, build_drives(odrive, network))
         compiled, word = loop._compiled_cycle()
-        assert compiled is None and word.startswith("python: ") and "odrive drive" in word
+        assert compiled is not None and not compiled.whole
+        assert word == "compiled rules and law (frames in Python: shoulder is a odrive drive)"
     finally:
         bus.shutdown()
 
@@ -471,16 +472,11 @@ def test_the_compiled_law_is_computed_torque_to_the_last_bit(
     torque, acceleration, speeds = law(alpha_d, omega_d, theta_d, theta, omega, last, ahead)
     compiled = computed_torque(
         arm_constants(dynamics),
-        *kp,
-        *kv,
-        *alpha_d,
-        *omega_d,
-        *theta_d,
-        *theta,
-        *omega,
-        *last,
+        kp[0], kp[1], kv[0], kv[1],
+        alpha_d[0], alpha_d[1], omega_d[0], omega_d[1], theta_d[0], theta_d[1],
+        theta[0], theta[1], omega[0], omega[1], last[0], last[1],
         ahead,
-    )
+    )  # fmt: skip
     assert list(compiled) == [*torque, *acceleration, *speeds]
     references = MotorReferences(robot.joints, robot.spec.simulation.friction.smoothing)
     gear = gear_table(references)

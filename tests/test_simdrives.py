@@ -168,9 +168,13 @@ def test_a_sync_is_answered_before_the_next_period_is_integrated() -> None:
     assert summary.faults == [], summary.faults  # (a late cycle of the host's is skipped)
     answered = stepped_first = 0
     for k, event in enumerate(events):
-        if event != "sync" or "tpdo" not in events[k + 1 : k + 4]:
-            continue  # a SYNC before the drives were operational is not answered
+        if event != "sync":
+            continue
         rest = events[k + 1 :]
+        until_next = rest[: rest.index("sync")] if "sync" in rest else rest
+        if "tpdo" not in until_next:
+            continue  # a SYNC before the drives were operational is not answered
+        # (however many periods a late one caught up: a skipped cycle's is three or more)
         answer = rest[: rest.index("tpdo")]
         stepped_first += "step" in answer
         after = rest[rest.index("tpdo") :]
