@@ -1,10 +1,17 @@
-"""The streaming loop's cycle through a socketcand connection, compiled with numba.
+"""The streaming loop's cycle compiled with numba.
 
-On the relay, a cycle of :class:`drives.stream.StreamLoop` in Python pays for its
-interpreter work several times over after each sleep (the host's price of sleeping, see
-``benchmarks/stream.py``): a third of its CPU was the relay's system calls, the rest Python.
-:func:`exchange` is that work in one compiled call, on a process image of the drives
-(arrays, no objects):
+A cycle of :class:`drives.stream.StreamLoop` in Python pays for its interpreter work several
+times over after each sleep (the host's price of sleeping, see ``benchmarks/stream.py``).
+Here that work is compiled, on a process image of the drives (arrays, no objects), in one
+call a cycle:
+
+* :func:`command`, on any bus and for drives of any protocol: the supervisor's rules, the
+  law and every drive's reference, clamped; the drives' own decoders fill the image's
+  feedback and their encoders send the references (:meth:`Drive.send_clamped`);
+* :func:`exchange`, on python-can's socketcand connection (the relay) with CiA 402 drives:
+  the whole cycle, reading and writing the stream itself.
+
+:func:`exchange`'s steps:
 
 1. the read: every complete ``< frame ... >`` element of the socketcand stream that is a
    drive's steady cyclic traffic is decoded into the image (TPDO1: theta and omega through
@@ -28,9 +35,9 @@ in the Python cycle. The arithmetic is the Python cycle's, operation for operati
 tests run both on the same traffic and compare what they sent.
 
 Supported (:func:`unsupported` names the reason otherwise, and the loop runs in Python):
-python-can's socketcand client with its connection exposed, every drive CiA 402, two
-joints in closed mode (the law is the two-link closed form), numba importable and
-``ARMDRIVE_NO_NUMBA`` unset.
+two joints in closed mode (the law is the two-link closed form), numba importable, and
+neither ``ARMDRIVE_NO_NUMBA`` nor ``ARMDRIVE_PYTHON_CYCLE`` set to 1. :func:`partial` names
+why :func:`command` runs where :func:`exchange` does not.
 """
 
 from __future__ import annotations
