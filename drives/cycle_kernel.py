@@ -83,7 +83,8 @@ TORQUE, CURRENT, VELOCITY = 0.0, 1.0, 2.0  # KIND: the drive's reference
 # Rows of the image ``image`` (IMAGE, n): the drives as the loop knows them.
 THETA, OMEGA, TORQUE_ACTUAL, UPDATES, LAST_UPDATES, STALE, HEARTBEAT = range(7)
 STATUSWORD, MAX_ERROR, CLAMPED, COMMANDS, ACCELERATION, REFERENCE = range(7, 13)
-IMAGE = 13
+SPEED = 13  # the joint speed the references are made at: omega carried ahead, or held
+IMAGE = 14
 
 # Rows of ``record`` (RECORD, n): the cycle's CycleRecord fields, in its order.
 SENT, JOINT_TORQUE, POSITION, VELOCITY_MEASURED, ERROR = range(5)
@@ -404,7 +405,6 @@ def _command(joint, image, record, plan, arm, gear, io) -> None:
     if status != OK:
         return
     n = joint.shape[1]
-    smoothing = io[IO_SMOOTHING]
     if io[IO_CLOSED] != 0.0:
         tau1, tau2, a1, a2, w1, w2 = computed_torque(
             arm,
@@ -426,47 +426,32 @@ def _command(joint, image, record, plan, arm, gear, io) -> None:
             image[ACCELERATION, 1],
             io[IO_AHEAD],
         )
-        torques = (tau1, tau2)
-        accelerations = (a1, a2)
-        speeds = (w1, w2)
-        for i in range(2):
-            image[ACCELERATION, i] = accelerations[i]
-            record[JOINT_TORQUE, i] = torques[i]
-            if not _send(
-                joint,
-                image,
-                record,
-                gear,
-                plan,
-                k,
-                i,
-                torques[i],
-                speeds[i],
-                accelerations[i],
-                smoothing,
-            ):
-                io[IO_STATUS] = NOT_A_NUMBER
-                io[IO_STATUS_JOINT] = i
-                return
-    else:
+        record[JOINT_TORQUE, 0], record[JOINT_TORQUE, 1] = tau1, tau2
+        image[ACCELERATION, 0], image[ACCELERATION, 1] = a1, a2
+        image[SPEED, 0], image[SPEED, 1] = w1, w2
+    else:  # the held tau_d of eq (6.1)
         for i in range(n):
             record[JOINT_TORQUE, i] = plan[HELD_TAU, k, i]
-            if not _send(
-                joint,
-                image,
-                record,
-                gear,
-                plan,
-                k,
-                i,
-                plan[HELD_TAU, k, i],
-                plan[HELD_QD, k, i],
-                plan[HELD_QDD, k, i],
-                smoothing,
-            ):
-                io[IO_STATUS] = NOT_A_NUMBER
-                io[IO_STATUS_JOINT] = i
-                return
+            image[ACCELERATION, i] = plan[HELD_QDD, k, i]
+            image[SPEED, i] = plan[HELD_QD, k, i]
+    smoothing = io[IO_SMOOTHING]
+    for i in range(n):
+        if not _send(
+            joint,
+            image,
+            record,
+            gear,
+            plan,
+            k,
+            i,
+            record[JOINT_TORQUE, i],
+            image[SPEED, i],
+            image[ACCELERATION, i],
+            smoothing,
+        ):
+            io[IO_STATUS] = NOT_A_NUMBER
+            io[IO_STATUS_JOINT] = i
+            return
 
 
 @jit

@@ -112,7 +112,9 @@ class StreamSummary:
     cpu_per_cycle: float = math.nan  # the loop's own CPU, s per cycle
     drives_cpu_per_cycle: float = 0.0  # simulated drives answered in the loop's thread
     scheduling: str = "normal"  # the loop thread's: "SCHED_FIFO 50", or why not
-    cycle: str = "python"  # "compiled" (drives.cycle_kernel), or "python: why not"
+    # which cycle ran: "compiled" (the whole relay cycle, drives.cycle_kernel), "compiled
+    # rules and law (frames in Python: why)", or "python: why not"
+    cycle: str = "python"
     dropped_records: int = 0
 
     @property
