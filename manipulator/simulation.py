@@ -230,7 +230,7 @@ def simulate(
         torque_limit=torque_limit,
         continuous_torque=continuous,
         pullout_utilisation=np.where(stepper_cols, merged["pullout"], np.nan),
-        stalled=merged["stalled"],
+        stalled=merged["stalled"].astype(bool),
         stall_time=merged["stall_time"],
         lost_steps=lost,
         bound=bound,

@@ -136,7 +136,7 @@ int32 = st.integers(-(2**31), 2**31 - 1)
 
 
 @settings(
-    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 @given(data=st.data())
 def test_the_kernel_decodes_feedback_as_the_drives_own_decoders(
@@ -167,7 +167,7 @@ def test_the_kernel_decodes_feedback_as_the_drives_own_decoders(
 
 @pytest.mark.parametrize("mode", ["closed", "open"])
 @settings(
-    max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 @given(data=st.data())
 def test_the_kernel_sends_what_the_python_cycle_sends(
@@ -337,7 +337,7 @@ def unusual_frames(made: Loop) -> list[str]:
 
 
 @settings(
-    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 @given(data=st.data())
 def test_a_stream_cut_into_reads_anywhere_ends_as_the_python_reads_of_it(

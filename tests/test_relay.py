@@ -201,7 +201,8 @@ def test_a_client_with_nagle_on_is_not_stalled_by_delayed_acks(relay: RelayHandl
     """python-can's client without tcp_tune holds a frame until the one before it is
     acknowledged; the relay acknowledges at once, or a cycle of frames would take 40 ms or
     more (the kernel's delayed ACK) instead of well under a millisecond."""
-    nagle = can.Bus(**(relay.client_kwargs() | {"tcp_tune": False}))
+    kwargs: dict[str, Any] = relay.client_kwargs() | {"tcp_tune": False}
+    nagle = can.Bus(**kwargs)
     receiver = client(relay)
     try:
         settle(nagle, receiver)
