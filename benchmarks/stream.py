@@ -25,6 +25,10 @@ run's length), closed loop (computed torque, eq 6.3):
    simulated drives through the relay.
 
 Every loop runs at the scheduling armdrive's loop takes (SCHED_FIFO 50 where permitted).
+armdrive's 30 s rows run with the supervisor's feedback timeout at 1 s (the config's is 3
+cycles): a peer held off the CPU counts as missed cycles, as in the anchor, instead of
+ending the row early; a row that still stops says at which cycle, and its shares are of
+the cycles it reached.
 Figures: missed deadlines (%: a cycle that starts more than a period late, or finds no
 feedback newer than the last cycle's; for the canopen anchor too, by its PDOs' receive
 stamps; for armdrive split by cause: late wake-ups and preemptions, the host's, overruns
@@ -60,11 +64,24 @@ from manipulator import Robot, load_robot  # noqa: E402
 CONFIG = ROOT / "configs" / "example_3a.yaml"
 
 
-def stretched(seconds: float, rate: float = 1000.0) -> Robot:
-    """example_3a with its move lasting ``seconds`` at ``rate``."""
+# The supervisor's feedback timeout of the 30 s rows: 1 s. At the config's 3 cycles a peer
+# process the host holds off the CPU for 4 ms stops the run (as it should in use), and the
+# row would time a part of the run against the anchor's whole, which counts such cycles as
+# late and goes on; here they are counted as missed (feedback late) and the run goes on.
+PATIENT_FEEDBACK_CYCLES = 1000
+
+
+def stretched(seconds: float, rate: float = 1000.0, feedback_cycles: int | None = None) -> Robot:
+    """example_3a with its move lasting ``seconds`` at ``rate``; ``feedback_cycles``: the
+    supervisor's feedback timeout, if not the config's."""
     base = load_robot(CONFIG)
     trajectory = base.spec.trajectory.model_copy(update={"duration": seconds, "rate": rate})
-    spec = base.spec.model_copy(update={"trajectory": trajectory})
+    update: dict[str, Any] = {"trajectory": trajectory}
+    if feedback_cycles is not None:
+        update["stream"] = base.spec.stream.model_copy(
+            update={"feedback_timeout_cycles": feedback_cycles}
+        )
+    spec = base.spec.model_copy(update=update)
     return Robot(spec, base.source, base.text)
 
 
@@ -409,18 +426,25 @@ def ours(robot: Robot, bus: Any = None, record: Path | None = None) -> dict[str,
         recorded = load_recording(record).cycles.count
         print(f"    ({recorded} of {summary.cycles} cycles in {record.name})")
     cycles = max(summary.cycles, 1)
+    # The cycles the run reached (ran or skipped): a stopped run's shares are of these.
+    reached = summary.planned_cycles
     if summary.faults:
-        print(f"    (stopped: {summary.faults[0].reason})")
+        fault = summary.faults[0]
+        reached = max(1, min(fault.cycle + 1, summary.planned_cycles))
+        print(
+            f"    (stopped at cycle {fault.cycle} of {summary.planned_cycles}: {fault.reason}; "
+            "its shares are of the cycles it reached)"
+        )
     if not summary.scheduling.startswith("SCHED_FIFO"):
         print(f"    (scheduling: {summary.scheduling})")
     if bus is not None:
         print(f"    (cycle: {summary.cycle})")
     return {
-        "missed": 100.0 * summary.missed_deadlines / summary.planned_cycles,
-        "missed_wake": 100.0 * summary.late_wakes / summary.planned_cycles,
-        "missed_preempted": 100.0 * summary.preempted / summary.planned_cycles,
-        "missed_overrun": 100.0 * summary.overruns / summary.planned_cycles,
-        "missed_feedback": 100.0 * summary.late_feedback / summary.planned_cycles,
+        "missed": 100.0 * summary.missed_deadlines / reached,
+        "missed_wake": 100.0 * summary.late_wakes / reached,
+        "missed_preempted": 100.0 * summary.preempted / reached,
+        "missed_overrun": 100.0 * summary.overruns / reached,
+        "missed_feedback": 100.0 * summary.late_feedback / reached,
         "p50": summary.lateness_p50,
         "p99": summary.lateness_p99,
         # the worst wake-up before its skip: as the bare loop and the anchor (which catch
@@ -644,7 +668,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=30.0)
     args = parser.parse_args()
-    robot = stretched(args.seconds)
+    robot = stretched(args.seconds, feedback_cycles=PATIENT_FEEDBACK_CYCLES)
     # The simulated drives' plant kernel compiled (or loaded from numba's cache) before any
     # timing: a first run after an install otherwise counts the compilation as its CPU.
     from manipulator.plant import Plant
