@@ -675,6 +675,12 @@ def main() -> None:
 
     plant = Plant.configured(robot)
     plant.step(plant.initial_state(np.zeros(robot.n_joints)), np.zeros(robot.n_joints), 1e-3)
+    try:  # and armdrive's cycle kernels (numba missing: the rows say their cycle ran in Python)
+        from drives.cycle_kernel import precompile
+    except ImportError:
+        pass
+    else:
+        precompile(robot.n_joints)
     print(
         f"1 kHz closed loop, two joints, {args.seconds:g} s "
         "(targets: <= 0.1 % missed, p99 <= 150 us in-process / 300 us via the relay, "

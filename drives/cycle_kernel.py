@@ -509,6 +509,26 @@ def partial(loop: StreamLoop) -> str | None:
     return None
 
 
+def precompile(joints: int = 2) -> None:
+    """Compile :func:`exchange` and :func:`command` (or load them from numba's cache) on
+    stand-in arrays of an arm of ``joints`` joints at rest, with nothing to read: what the
+    first loop after an install otherwise pays at its start (a benchmark's CPU, not a
+    cycle's)."""
+    from manipulator.control_kernel import ARM
+
+    joint = np.zeros((JOINT, joints))
+    image, record = np.zeros((IMAGE, joints)), np.zeros((RECORD, joints))
+    plan, arm, gear = np.zeros((PLAN, 1, joints)), np.zeros(ARM), np.ones((4, joints))
+    io = np.zeros(IO)
+    rx = np.zeros(16, dtype=np.uint8)
+    routes = np.full(0x800, NO_ROUTE, dtype=np.int64)
+    heads = np.zeros((joints + 1, HEAD), dtype=np.uint8)
+    spans = np.zeros((SPANS, 2), dtype=np.int64)
+    exchange(rx, routes, joint, image, record, plan, arm, gear, heads,
+             np.zeros(TX, dtype=np.uint8), spans, spans.copy(), io)  # fmt: skip
+    command(joint, image, record, plan, arm, gear, io)
+
+
 class CompiledCycle:
     """The arrays the kernel works on, built from a loop's drives and plan before the drives
     start (with the kernel compiled, or loaded from numba's cache: a gap between the drives'

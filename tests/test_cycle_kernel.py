@@ -12,6 +12,7 @@ import math
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any, cast
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -422,6 +423,27 @@ def test_the_kernel_is_used_only_where_it_applies(relay: RelayHandle) -> None:
         assert word == "compiled rules and law (frames in Python: shoulder is a odrive drive)"
     finally:
         bus.shutdown()
+
+
+def signatures() -> tuple[list[Any], list[Any]]:
+    """The argument types the kernels have been compiled for (numba's dispatchers)."""
+    return (
+        list(cast(Any, kernel.exchange).signatures),
+        list(cast(Any, kernel.command).signatures),
+    )
+
+
+def test_precompile_compiles_what_a_loop_then_calls(relay: RelayHandle) -> None:
+    kernel.precompile(2)
+    compiled = signatures()
+    assert all(len(signatures) >= 1 for signatures in compiled)
+    made = enabled_loop(relay, "example_3a")
+    try:  # a two-joint loop's kernels, both forms: no new compilation
+        made.compiled.warm()
+        kernel.CompiledCycle(made.loop, whole=False).warm()
+    finally:
+        made.close()
+    assert signatures() == compiled
 
 
 def test_no_numba_keeps_the_python_cycle(
