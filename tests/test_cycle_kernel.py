@@ -14,6 +14,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, cast
 
+import can
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -58,17 +59,22 @@ class Loop:
         self.network.bus.shutdown()
 
 
-def enabled_loop(relay: RelayHandle, name: str, mode: str = "closed") -> Loop:
-    robot = load_robot(CONFIGS / f"{name}.yaml")
-    bus = open_bus(
+def relay_bus(relay: RelayHandle, channel: str) -> can.BusABC:
+    """python-can's socketcand client on ``channel`` of the test's relay."""
+    return open_bus(
         resolve_bus_options(
             BusOptions(
                 interface="socketcand",
-                channel=f"kernel-{name}",
+                channel=channel,
                 extra={"host": relay.host, "port": relay.port},
             )
         )
     )
+
+
+def enabled_loop(relay: RelayHandle, name: str, mode: str = "closed") -> Loop:
+    robot = load_robot(CONFIGS / f"{name}.yaml")
+    bus = relay_bus(relay, f"kernel-{name}")
     network = Network(bus)
     drive_set = build_drives(robot, network)
     loop = StreamLoop(robot, plan(robot), network, drive_set, mode)
@@ -406,15 +412,7 @@ def test_the_kernel_is_used_only_where_it_applies(relay: RelayHandle) -> None:
     finally:
         made.close()
     odrive = load_robot(CONFIGS / "odrive_arm.yaml")
-    bus = open_bus(
-        resolve_bus_options(
-            BusOptions(
-                interface="socketcand",
-                channel="kernel-odrive",
-                extra={"host": relay.host, "port": relay.port},
-            )
-        )
-    )
+    bus = relay_bus(relay, "kernel-odrive")
     try:
         network = Network(bus)
         loop = StreamLoop(odrive, plan(odrive), network, build_drives(odrive, network))
@@ -436,7 +434,7 @@ def signatures() -> tuple[list[Any], list[Any]]:
 def test_precompile_compiles_what_a_loop_then_calls(relay: RelayHandle) -> None:
     kernel.precompile(2)
     compiled = signatures()
-    assert all(len(signatures) >= 1 for signatures in compiled)
+    assert all(len(types) >= 1 for types in compiled)
     made = enabled_loop(relay, "example_3a")
     try:  # a two-joint loop's kernels, both forms: no new compilation
         made.compiled.warm()
@@ -451,15 +449,7 @@ def test_no_numba_keeps_the_python_cycle(
 ) -> None:
     monkeypatch.setenv(kernel.NO_NUMBA, "1")
     robot = load_robot(CONFIGS / "example_3a.yaml")
-    bus = open_bus(
-        resolve_bus_options(
-            BusOptions(
-                interface="socketcand",
-                channel="kernel-no-numba",
-                extra={"host": relay.host, "port": relay.port},
-            )
-        )
-    )
+    bus = relay_bus(relay, "kernel-no-numba")
     try:
         network = Network(bus)
         loop = StreamLoop(robot, plan(robot), network, build_drives(robot, network))
