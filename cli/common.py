@@ -8,7 +8,7 @@ import os
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from typing import Annotated, Any
+from typing import Annotated, Any, TextIO
 
 import typer
 
@@ -50,6 +50,44 @@ def handled(json_output: bool = False) -> Iterator[None]:
             json_output,
         )
         raise typer.Exit(EXIT_INTERNAL) from None
+
+
+COMPILE_NOTICE = (
+    "compiling armdrive's numba kernels: the first run after an install waits about half a "
+    "minute for them, later runs load them from numba's cache ..."
+)
+
+
+@contextmanager
+def compile_notice(stream: TextIO | None = None) -> Iterator[None]:
+    """One line on ``stream`` (stderr), if it is a terminal, the first time numba compiles a
+    kernel in the block rather than loading it from its on-disk cache: without it a first
+    run sits silent for half a minute before its status line. Nothing where numba is
+    missing or the stream is a pipe (a script's, a test's)."""
+    out = sys.stderr if stream is None else stream
+    if not out.isatty():
+        yield
+        return
+    try:
+        from numba.core import event
+    except ImportError:
+        yield
+        return
+
+    class Notice(event.Listener):
+        shown = False
+
+        def on_start(self, _event: event.Event) -> None:
+            if not self.shown:
+                self.shown = True
+                # stderr as it is now: a progress bar's, which prints above the bar
+                print(COMPILE_NOTICE, file=sys.stderr if stream is None else stream, flush=True)
+
+        def on_end(self, _event: event.Event) -> None:
+            pass
+
+    with event.install_listener("numba:compile", Notice()):
+        yield
 
 
 def report_error(message: str, json_output: bool) -> None:

@@ -10,7 +10,14 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from cli.common import CommandFailed, JsonOption, emit_json, handled, print_table
+from cli.common import (
+    CommandFailed,
+    JsonOption,
+    compile_notice,
+    emit_json,
+    handled,
+    print_table,
+)
 
 if TYPE_CHECKING:
     from manipulator.robot import Robot
@@ -104,7 +111,10 @@ def simulate(
             raise ArmdriveError(f"--duration must be > 0 s, got {duration:g}")
         robot = load_robot(config)
         results = []
-        with _progress(robot, runs, len(controls), duration, json_output) as advance:
+        with (
+            compile_notice(),
+            _progress(robot, runs, len(controls), duration, json_output) as advance,
+        ):
             for name in controls:
                 results.append(
                     run_simulation(

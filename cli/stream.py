@@ -22,6 +22,7 @@ from cli.bus_options import (
 from cli.common import (
     CommandFailed,
     JsonOption,
+    compile_notice,
     emit_json,
     handled,
     missed_causes,
@@ -127,7 +128,8 @@ def stream(
 
             record = default_record_path(robot)
         try:
-            summary = run_stream(robot, bus, mode, record, stop, show)
+            with compile_notice():
+                summary = run_stream(robot, bus, mode, record, stop, show)
         finally:
             if bus is not None:
                 bus.shutdown()
@@ -231,7 +233,8 @@ def sim_drives(
             )
         bus = open_bus(options)
         try:
-            drives = SimulatedDrives(robot, bus)
+            with compile_notice():
+                drives = SimulatedDrives(robot, bus)
             nodes = ", ".join(
                 f"{joint.name} ({joint.drive.protocol} node {joint.drive.node_id})"
                 for joint in robot.joints
