@@ -51,6 +51,8 @@ import numba
 import numpy as np
 
 from manipulator.control_kernel import (
+    ARM,
+    GEAR,
     GEAR_RATIO,
     GEAR_TORQUE_CONSTANT,
     computed_torque,
@@ -514,11 +516,9 @@ def precompile(joints: int = 2) -> None:
     stand-in arrays of an arm of ``joints`` joints at rest, with nothing to read: what the
     first loop after an install otherwise pays at its start (a benchmark's CPU, not a
     cycle's)."""
-    from manipulator.control_kernel import ARM
-
     joint = np.zeros((JOINT, joints))
     image, record = np.zeros((IMAGE, joints)), np.zeros((RECORD, joints))
-    plan, arm, gear = np.zeros((PLAN, 1, joints)), np.zeros(ARM), np.ones((4, joints))
+    plan, arm, gear = np.zeros((PLAN, 1, joints)), np.zeros(ARM), np.ones((GEAR, joints))
     io = np.zeros(IO)
     rx = np.zeros(16, dtype=np.uint8)
     routes = np.full(0x800, NO_ROUTE, dtype=np.int64)

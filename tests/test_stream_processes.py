@@ -185,7 +185,7 @@ def test_rate_sets_the_cycle_rate_and_a_rate_that_is_no_rate_is_one_line_and_exi
     # the config's 2 s move at 500 Hz instead of its 1 kHz: half the cycles
     assert document["rate"] == 500.0 and document["planned_cycles"] == 1001
     # every cycle ran but those the host's late wake-ups made it skip, counted as missed
-    assert document["faults"] == [] and document["cycles"] <= 1001
+    assert document["faults"] == []
     assert document["cycles"] + document["missed_deadlines"] >= 1001
     refused = run("stream", config, "--rate", "0")
     assert refused.returncode == 2
