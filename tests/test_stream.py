@@ -250,6 +250,7 @@ def relay_drives(bot: Robot) -> Iterator[RelayDrives]:
         loop_bus = open_bus(resolve_bus_options(options))
         try:
             yield RelayDrives(loop_bus, drives)
+            delivered(loop_bus, drives)
         finally:
             halt()
             drives.close()
@@ -259,6 +260,28 @@ def relay_drives(bot: Robot) -> Iterator[RelayDrives]:
         sys.setswitchinterval(interval)
         relay.terminate()
         relay.communicate(timeout=30)
+
+
+# An extended id no drive protocol here uses: the end of what the loop sent.
+LAST_FRAME_ID = 0x1ABCDEF
+
+
+def delivered(loop_bus: can.BusABC, drives: SimulatedDrives, timeout: float = 10.0) -> None:
+    """Wait until the drives' thread has read every frame the loop sent: a last frame sent
+    after them, which the relay hands on in order. Without it the drives could be halted
+    while the loop's stop commands were still on their way through the relay's process."""
+    arrived = threading.Event()
+
+    def tap(message: can.Message, direction: Direction) -> None:
+        if direction is Direction.RX and message.arbitration_id == LAST_FRAME_ID:
+            arrived.set()
+
+    drives.network.add_tap(tap)
+    try:
+        loop_bus.send(can.Message(arbitration_id=LAST_FRAME_ID, is_extended_id=True, data=b""))
+    except (can.CanError, OSError):  # a test that shut the loop's bus down: nothing to wait for
+        return
+    assert arrived.wait(timeout), f"the relay did not deliver the loop's frames in {timeout} s"
 
 
 # The embedded default (its rules and law compiled), the same with the cycle all Python,
