@@ -18,7 +18,9 @@ run's length), closed loop (computed torque, eq 6.3):
    calls alone (:func:`relay_floor`: what any loop through the relay pays here, so that the
    rest of the row's CPU is armdrive's own work), and the cycle's essential work alone as
    flat Python (:func:`relay_essentials`: what a loop written in Python for this one arm
-   pays here); and the same run with armdrive's cycle in Python (``ARMDRIVE_NO_NUMBA=1``);
+   pays here); the same run recorded as `armdrive stream` records by default (the cycle
+   hands the recording its frames as socketcand text, parsed in the writer process); and
+   the same run with armdrive's cycle in Python (``ARMDRIVE_NO_NUMBA=1``);
 3. the anchor: the same SYNC + RPDO/TPDO cycle driven with the ``canopen`` library (a
    canopen ``Network`` and ``RemoteNode`` per drive, its PDO maps written to the simulated
    drives over SDO, ``sleep`` to each deadline, the same control law), against the same
@@ -458,6 +460,12 @@ def ours(robot: Robot, bus: Any = None, record: Path | None = None) -> dict[str,
     }
 
 
+def ours_recording(robot: Robot, bus: Any) -> dict[str, float]:
+    """:func:`ours` recorded to MCAP, as `armdrive stream` records by default."""
+    with tempfile.TemporaryDirectory() as directory:
+        return ours(robot, bus, record=Path(directory) / "run.mcap")
+
+
 def ours_in_python(robot: Robot, bus: Any) -> dict[str, float]:
     """:func:`ours` with the relay cycle in Python (``ARMDRIVE_NO_NUMBA=1``): what the
     compiled cycle (drives.cycle_kernel) saves."""
@@ -711,6 +719,7 @@ def main() -> None:
     # rest in the start pose (the drives keep the arm where the last run left it).
     for label, loop in (
         ("armdrive, through the relay", ours),
+        ("armdrive, relay, recording", ours_recording),
         ("armdrive, relay, Python cycle", ours_in_python),
         ("canopen (anchor), relay", canopen_anchor),
     ):

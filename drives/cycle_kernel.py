@@ -680,7 +680,8 @@ class CompiledCycle:
         else:
             command(*arrays, io)
 
-    # --- taps (a recording): the frames as can.Message objects, only when one listens --------
+    # --- taps (a recording): only when one listens; as the text read and written when every
+    # tap takes it (Network.text_tapped), else as can.Message objects ----------------------
 
     def tap_received(self, network: Network, taken: np.ndarray, count: int) -> None:
         """The frames the kernel took from rx, to the network's taps as received."""
@@ -695,6 +696,21 @@ class CompiledCycle:
             message = frame_of(rx[first + 1 : end - 1].decode("ascii").split(), channel)
             if message is not None:
                 network.tap(message, Direction.RX)
+
+    def tap_received_text(self, network: Network, taken: np.ndarray, count: int) -> None:
+        """:meth:`tap_received` to taps that take text: the elements as read, in one
+        piece (a recording parses them in its own process, off the loop's)."""
+        from drives.drive import Direction
+
+        rx = self.rx
+        elements = b"".join([rx[first:end] for first, end in taken[:count].tolist()])
+        network.tap_text(elements, Direction.RX, math.nan)
+
+    def tap_sent_text(self, network: Network, written: int, stamp: float) -> None:
+        """:meth:`tap_sent` to taps that take text: tx[:written] as written."""
+        from drives.drive import Direction
+
+        network.tap_text(self.tx[:written].tobytes(), Direction.TX, stamp)
 
     def tap_sent(self, network: Network, written: int, stamp: float) -> None:
         """The frames of tx[:written], to the network's taps as sent at ``stamp``."""

@@ -60,6 +60,9 @@ class Direction(enum.Enum):
 
 
 Tap = Callable[["can.Message", Direction], None]
+# A tap's form for frames held as socketcand text: (``< frame >`` or ``< send >`` elements,
+# their direction, the stamp of sent ones on the network's clock).
+TextTap = Callable[[bytes, Direction, float], None]
 Subscriber = Callable[["can.Message"], None]
 
 
@@ -76,6 +79,7 @@ class Network:
         self._subscribers: dict[int, list[Subscriber]] = {}
         self._routes: dict[int, tuple[Subscriber, ...]] = {}  # the same, as dispatch reads it
         self._taps: list[Tap] = []
+        self._text_taps: list[TextTap | None] = []  # each tap's text form, if it has one
         self.sent = 0
         self.received = 0
         self.undecodable = 0
@@ -107,9 +111,13 @@ class Network:
             callbacks.remove(callback)
             self._routes[can_id] = tuple(callbacks)
 
-    def add_tap(self, tap: Tap) -> None:
-        """Call ``tap(message, direction)`` for every frame sent or received."""
+    def add_tap(self, tap: Tap, text: TextTap | None = None) -> None:
+        """Call ``tap(message, direction)`` for every frame sent or received. ``text``: the
+        same tap for frames a loop holds as socketcand text (the compiled relay cycle,
+        :mod:`drives.cycle_kernel`), which it then hands over as they are, unparsed, when
+        every tap has such a form (:attr:`text_tapped`)."""
         self._taps.append(tap)
+        self._text_taps.append(text)
 
     def send(self, message: can.Message) -> None:
         """The one place frames leave: counted, tapped, then written to the bus (or, in a
@@ -150,11 +158,23 @@ class Network:
         """Whether any tap (:meth:`add_tap`) listens."""
         return bool(self._taps)
 
+    @property
+    def text_tapped(self) -> bool:
+        """Whether taps listen and every one takes socketcand text (:meth:`tap_text`)."""
+        return bool(self._taps) and None not in self._text_taps
+
     def tap(self, message: can.Message, direction: Direction) -> None:
         """Hand a frame that went out or came in without :meth:`send` or :meth:`dispatch`
         (the compiled cycle's, :mod:`drives.cycle_kernel`) to every tap."""
         for tap in self._taps:
             tap(message, direction)
+
+    def tap_text(self, elements: bytes, direction: Direction, stamp: float) -> None:
+        """:meth:`tap` for frames as socketcand elements, to every tap's text form (only
+        when :attr:`text_tapped`)."""
+        for tap in self._text_taps:
+            assert tap is not None
+            tap(elements, direction, stamp)
 
     def bus_error(self, what: str, exc: BaseException) -> DriveError:
         """Count a bus error (python-can's, or the OS's: socketcand's client raises

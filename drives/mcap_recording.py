@@ -4,8 +4,10 @@
 ``mcap.writer.Writer``, synchronously. :class:`McapSink` puts it behind the
 :class:`~drives.recorder.Recorder`'s ``Sink`` protocol for the real-time loop: ``write``
 (cycle records, from the recorder thread), ``add_frame`` (the :class:`~drives.drive.Network`
-tap, on the loop thread), ``add_event`` and ``write_summary`` only append to bounded deques
-- no lock, no I/O, no formatting on the caller's thread; a full deque drops and counts. The
+tap, on the loop thread) and ``add_text`` (its text form: socketcand elements as the compiled
+relay cycle read or wrote them, parsed by the writer), ``add_event`` and ``write_summary``
+only append to bounded deques - no lock, no I/O, no formatting on the caller's thread; a
+full deque drops and counts. The
 sink's feeder thread takes what is queued every ``tick`` s (10 ms) and hands it, as one
 batch, to its writer: by default a recording process of its own (``writer_process_main``:
 the JSON, MCAP and zstd work then takes no GIL from the loop, and runs at a lower
@@ -400,6 +402,7 @@ def _write_batch(
 ) -> None:
     """Add a batch to the recording; ``between`` is called between slices of it."""
     cycles, drive_values, frames, offsets, events = batch
+    frames = _parsed(frames)
     for ns, kind, message, cycle, t, level in events:
         recording.add_event(kind, message, ns, cycle, t, level)
     for first in range(0, len(cycles), SLICE):
@@ -412,6 +415,59 @@ def _write_batch(
         recording.add_frames(frames[first : first + SLICE * 4], offsets)
         if between is not None:
             between()
+
+
+def _parsed(frames: list[tuple[Any, ...]]) -> list[tuple[Any, ...]]:
+    """A batch's frames as :meth:`McapSink.add_frame` tuples: the socketcand text of
+    :meth:`McapSink.add_text` parsed here, in the writer, in its place among them."""
+    if not any(frame[2] is None for frame in frames):
+        return frames
+    parsed: list[tuple[Any, ...]] = []
+    for frame in frames:
+        if frame[2] is None:
+            parsed.extend(_frames_of_text(frame[5], frame[1], frame[0]))
+        else:
+            parsed.append(frame)
+    return parsed
+
+
+def _frames_of_text(elements: bytes, is_rx: bool, stamp: float) -> list[tuple[Any, ...]]:
+    """The frames of socketcand elements as :meth:`McapSink.add_frame` tuples: received
+    ``< frame ID SECONDS DATA >`` with their own stamps, as python-can's client reads them
+    (:func:`drives.socketcand_client.frame_of`); sent ``< send ID LEN BYTES >`` stamped
+    ``stamp``. Anything else is skipped."""
+    from drives.socketcand_client import frame_of
+
+    frames: list[tuple[Any, ...]] = []
+    for element in elements.decode("ascii", "replace").split(">"):
+        words = element.partition("<")[2].split()
+        if is_rx:
+            message = frame_of(words, None)  # flagged extended or error only, as python-can's
+            if message is not None:
+                flags = message.is_extended_id | message.is_error_frame << 2
+                data = bytes(message.data)
+                frames.append(
+                    (message.timestamp, True, message.arbitration_id, flags, len(data), data)
+                )
+            continue
+        if len(words) < 3 or words[0] != "send":
+            continue
+        try:
+            can_id, length = int(words[1], 16), int(words[2], 16)
+            data = bytes.fromhex("".join(words[3:]))
+        except ValueError:
+            continue
+        frames.append((stamp, False, can_id, int(len(words[1]) != 3), length, data))
+    return frames
+
+
+def _first_stamp(elements: bytes) -> float:
+    """The stamp of the first received element of socketcand text (NaN if none)."""
+    words = elements.partition(b"<")[2].split(None, 3)
+    try:
+        return float(words[2])
+    except (IndexError, ValueError):
+        return math.nan
 
 
 def _finish_recording(
@@ -819,6 +875,15 @@ class McapSink:
         else:
             self.dropped_frames += 1
 
+    def add_text(self, elements: bytes, direction: Direction, stamp: float) -> None:
+        """The tap's text form (:meth:`Network.add_tap`): frames as socketcand elements,
+        kept as they are and parsed by the writer (:func:`_parsed`), not on the caller's
+        thread. ``stamp``: the sent frames'; received ones carry their own."""
+        if len(self._frames) < self.capacity:
+            self._frames.append((stamp, direction is self._rx, None, 0, 0, elements))
+        else:
+            self.dropped_frames += elements.count(b">")
+
     def add_event(
         self,
         kind: str,
@@ -940,6 +1005,10 @@ class McapSink:
             direction = "rx" if frame[1] else "tx"
             if direction not in offsets:
                 stamp = frame[0]
+                if frame[2] is None and frame[1]:  # received text: its first frame's stamp
+                    stamp = _first_stamp(frame[5])
+                    if stamp != stamp:
+                        continue
                 offsets[direction] = (
                     0.0 if abs(stamp - now_unix) < abs(stamp - now_clock) else self.clock_offset
                 )

@@ -616,6 +616,9 @@ class StreamLoop:
         recorder = self.recorder
         plan_t = self.plan_t
         tapped = network.tapped
+        # Every tap (a recording) takes the frames as the socketcand text they are: no
+        # Message objects made on the loop's thread.
+        as_text = network.text_tapped
         # The kernel's arrays, and the socket read into and written from them directly.
         rx, rx_array = compiled.rx, compiled.rx_array
         routes, joint, image, record = (
@@ -695,7 +698,9 @@ class StreamLoop:
             exchange(
                 rx_array, routes, joint, image, record, plan, arm, gear, heads, tx, spans, taken, io
             )
-            if tapped:
+            if as_text:
+                compiled.tap_received_text(network, taken, int(io[IO_TAKEN]))
+            elif tapped:
                 compiled.tap_received(network, taken, int(io[IO_TAKEN]))
             network.received += int(io[IO_TAKEN])
             if io[IO_SPANS]:  # what the kernel left: the drives' own decoders take it
@@ -734,7 +739,9 @@ class StreamLoop:
                 self._fault(summary, k, str(network.bus_error("send", exc)))
                 break
             network.sent += frames_per_write
-            if tapped:
+            if as_text:
+                compiled.tap_sent_text(network, written, clock())
+            elif tapped:
                 compiled.tap_sent(network, written, clock())
             done = clock()
             compute[k] = done - start

@@ -21,6 +21,7 @@ from drives.stream import Fault
 from manipulator import Robot
 from manipulator.trajectory import Trajectory, plan
 from tests.test_recording_support import (
+    LOOP_T0,
     record_run,
     synthetic_cycles,
     synthetic_frames,
@@ -85,6 +86,56 @@ def test_frames_come_back_with_direction_flags_and_bus_timestamps(
         assert recorded.dlc[i] == message.dlc
         flags = sum(bit for bit, name in layout.FLAG_BITS if getattr(message, name))
         assert recorded.flags[i] == flags
+
+
+@pytest.mark.parametrize("writer", ["process", "thread"])
+def test_frames_handed_over_as_socketcand_text_come_back_as_the_frames_they_spell(
+    tmp_path: Path, example_robot: Robot, trajectory: Trajectory, writer: str
+) -> None:
+    # The compiled relay cycle's form of the tap: elements as read and as written, parsed by
+    # the writer, in their place among the frames handed over as Messages.
+    received = (
+        "< frame 181 1797644095.760945 0A0B0C0D01020304 >   < frame 1ABCDEF0 1797644095.7612 FF >"
+    )
+    sent = "< send 201 4 0f 00 10 27 >< send 202 6 0f 00 a0 86 01 00 >< send 080 0  >"
+    sink = McapSink(tmp_path / "run.mcap", example_robot, trajectory, "closed", writer=writer)
+    sink.add_text(received.encode(), Direction.RX, math.nan)
+    between = can.Message(
+        timestamp=LOOP_T0, arbitration_id=0x000, is_extended_id=False, data=b"\x01\x00"
+    )
+    sink.add_frame(between, Direction.TX)
+    sink.add_text(sent.encode(), Direction.TX, LOOP_T0 + 1e-3)
+    sink.close()
+    frames = load_recording(tmp_path / "run.mcap", frames=True).frames
+    assert frames is not None
+    offset = sink.clock_offset
+    expected = [  # stamp, rx, id, extended, data; RX on unix time, TX on the loop clock
+        (1797644095.760945, True, 0x181, False, bytes.fromhex("0A0B0C0D01020304")),
+        (1797644095.7612, True, 0x1ABCDEF0, True, b"\xff"),
+        (LOOP_T0, False, 0x000, False, b"\x01\x00"),
+        (LOOP_T0 + 1e-3, False, 0x201, False, bytes([0x0F, 0, 0x10, 0x27])),
+        (LOOP_T0 + 1e-3, False, 0x202, False, bytes([0x0F, 0, 0xA0, 0x86, 1, 0])),
+        (LOOP_T0 + 1e-3, False, 0x080, False, b""),
+    ]
+    assert frames.count == len(expected)
+    for i, (stamp, rx, can_id, extended, data) in enumerate(expected):
+        assert frames.timestamp[i] == stamp
+        assert bool(frames.is_rx[i]) == rx
+        assert frames.time[i] == pytest.approx(stamp + (0.0 if rx else offset))
+        assert frames.arbitration_id[i] == can_id
+        assert frames.flags[i] == (1 if extended else 0)
+        assert frames.dlc[i] == len(data) and frames.data[i] == data
+
+
+def test_a_full_sink_counts_each_frame_of_the_text_it_drops(
+    tmp_path: Path, example_robot: Robot, trajectory: Trajectory
+) -> None:
+    # No room at all: whatever the feeder thread has taken meanwhile, both pieces drop.
+    sink = McapSink(tmp_path / "run.mcap", example_robot, trajectory, "closed", capacity=0)
+    sink.add_text(b"< send 201 1 01 >", Direction.TX, LOOP_T0)
+    sink.add_text(b"< send 201 1 02 >< send 202 1 03 >< send 080 0  >", Direction.TX, LOOP_T0)
+    assert sink.dropped_frames == 4
+    sink.close()
 
 
 def test_events_and_summary_are_recorded(

@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -23,7 +24,7 @@ import can
 import pytest
 
 from drives.bus import BusOptions, open_bus, resolve_bus_options
-from drives.canopen_frames import rpdo_id
+from drives.canopen_frames import rpdo_id, tpdo_id
 from drives.cycle_kernel import PYTHON_CYCLE
 from drives.drive import Direction, Network
 from drives.odrive_frames import AxisState, CommandId, arbitration_id
@@ -711,6 +712,65 @@ def test_a_bus_error_ends_the_run_with_its_reason(transport: str) -> None:
     summary, _ = run_with_fault(bot, inject, transport=transport)
     assert_cycle(summary, transport)
     assert summary.faults and "bus error" in summary.faults[0].reason
+
+
+@pytest.mark.parametrize("form", ["text", "messages"])
+def test_a_recording_through_the_relay_holds_the_frames_on_the_bus(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, form: str
+) -> None:
+    """The compiled relay cycle hands a recording its frames as socketcand text, parsed by
+    the recording's writer (or, where a tap takes only Messages, as Messages): what it
+    recorded is what the drives' side of the relay saw."""
+    from drives.mcap_recording import McapSink
+    from drives.replay import load_recording
+
+    texts = []
+    add_text = McapSink.add_text
+
+    def counted(self: McapSink, elements: bytes, direction: Direction, stamp: float) -> None:
+        texts.append(direction)
+        add_text(self, elements, direction, stamp)
+
+    monkeypatch.setattr(McapSink, "add_text", counted if form == "text" else None)
+    bot = robot("example_3a", patient=True)
+    # The drives' side of the relay, each frame copied as it passes (a sender may reuse it)
+    on_the_bus: dict[Direction, list[tuple[int, bytes]]] = {Direction.RX: [], Direction.TX: []}
+
+    def tap(message: can.Message, direction: Direction) -> None:
+        if message.arbitration_id != LAST_FRAME_ID:
+            on_the_bus[direction].append((message.arbitration_id, bytes(message.data)))
+
+    record = tmp_path / "run.mcap"
+    with relay_drives(bot) as relayed:
+        relayed.drives.network.add_tap(tap)
+        summary = run_stream(bot, relayed.bus, record=record)
+    assert_cycle(summary, "relay")
+    assert summary.faults == [] and summary.cycles > 1000
+    if form == "text":
+        assert Direction.RX in texts and Direction.TX in texts
+    else:
+        assert texts == []
+    frames = load_recording(record, frames=True).frames
+    assert frames is not None
+
+    def seen(rx: bool) -> list[tuple[int, bytes]]:
+        return [
+            (int(can_id), data)
+            for can_id, data, is_rx in zip(
+                frames.arbitration_id, frames.data, frames.is_rx, strict=True
+            )
+            if bool(is_rx) == rx
+        ]
+
+    # Sent: every frame, in order, start-up and stop included.
+    assert seen(False) == on_the_bus[Direction.RX]
+    # Received: only what the drives sent (the last answers may come after the loop's end),
+    # every cycle's TPDO1 of each drive among them.
+    recorded, sent = Counter(seen(True)), Counter(on_the_bus[Direction.TX])
+    assert recorded and recorded <= sent
+    for joint in bot.joints:
+        tpdo1 = tpdo_id(1, joint.drive.node_id)
+        assert sum(n for (can_id, _), n in recorded.items() if can_id == tpdo1) >= summary.cycles
 
 
 def test_a_cycle_record_goes_to_the_csv(tmp_path: Path) -> None:
