@@ -170,11 +170,13 @@ class Network:
             tap(message, direction)
 
     def tap_text(self, elements: bytes, direction: Direction, stamp: float) -> None:
-        """:meth:`tap` for frames as socketcand elements, to every tap's text form (only
-        when :attr:`text_tapped`)."""
+        """:meth:`tap` for frames as socketcand elements, to every tap's text form (a
+        loop asks :attr:`text_tapped` once, before its cycles: a tap without one that is
+        added while they run is not given them, as a tap added then is not by
+        :attr:`tapped`)."""
         for tap in self._text_taps:
-            assert tap is not None
-            tap(elements, direction, stamp)
+            if tap is not None:
+                tap(elements, direction, stamp)
 
     def bus_error(self, what: str, exc: BaseException) -> DriveError:
         """Count a bus error (python-can's, or the OS's: socketcand's client raises
