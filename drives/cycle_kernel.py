@@ -702,6 +702,8 @@ class CompiledCycle:
         piece (a recording parses them in its own process, off the loop's)."""
         from drives.drive import Direction
 
+        if not count:
+            return
         rx = self.rx
         elements = b"".join([rx[first:end] for first, end in taken[:count].tolist()])
         network.tap_text(elements, Direction.RX, math.nan)
