@@ -716,16 +716,10 @@ class CompiledCycle:
 
     def tap_sent(self, network: Network, written: int, stamp: float) -> None:
         """The frames of tx[:written], to the network's taps as sent at ``stamp``."""
-        import can
-
         from drives.drive import Direction
+        from drives.socketcand_client import sent_frame_of
 
         for element in bytes(self.tx[:written]).decode("ascii").split(">")[:-1]:
-            _, _, can_id, _, *data = element.split()  # < send ID LEN BYTES...
-            message = can.Message(
-                timestamp=stamp,
-                arbitration_id=int(can_id, 16),
-                is_extended_id=False,
-                data=bytes.fromhex("".join(data)),
-            )
-            network.tap(message, Direction.TX)
+            message = sent_frame_of(element.partition("<")[2].split(), stamp)
+            if message is not None:
+                network.tap(message, Direction.TX)

@@ -436,28 +436,18 @@ def _frames_of_text(elements: bytes, is_rx: bool, stamp: float) -> list[tuple[An
     ``< frame ID SECONDS DATA >`` with their own stamps, as python-can's client reads them
     (:func:`drives.socketcand_client.frame_of`); sent ``< send ID LEN BYTES >`` stamped
     ``stamp``. Anything else is skipped."""
-    from drives.socketcand_client import frame_of
+    from drives.socketcand_client import frame_of, sent_frame_of
 
     frames: list[tuple[Any, ...]] = []
     for element in elements.decode("ascii", "replace").split(">"):
         words = element.partition("<")[2].split()
-        if is_rx:
-            message = frame_of(words, None)  # flagged extended or error only, as python-can's
-            if message is not None:
-                flags = message.is_extended_id | message.is_error_frame << 2
-                data = bytes(message.data)
-                frames.append(
-                    (message.timestamp, True, message.arbitration_id, flags, len(data), data)
-                )
-            continue
-        if len(words) < 3 or words[0] != "send":
-            continue
-        try:
-            can_id, length = int(words[1], 16), int(words[2], 16)
-            data = bytes.fromhex("".join(words[3:]))
-        except ValueError:
-            continue
-        frames.append((stamp, False, can_id, int(len(words[1]) != 3), length, data))
+        message = frame_of(words, None) if is_rx else sent_frame_of(words, stamp)
+        if message is not None:  # flagged extended or error only, as python-can's client
+            flags = message.is_extended_id | message.is_error_frame << 2
+            data = bytes(message.data)
+            frames.append(
+                (message.timestamp, is_rx, message.arbitration_id, flags, len(data), data)
+            )
     return frames
 
 

@@ -208,6 +208,25 @@ def frame_of(words: list[str], channel: Any) -> can.Message | None:
     return _received(timestamp, can_id, extended, error, data, channel)
 
 
+def sent_frame_of(words: list[str], stamp: float) -> can.Message | None:
+    """The frame of one ``< send ID LEN BYTES >`` element's words, stamped ``stamp``, or
+    None if they are not one (a byte may be one hex digit, as python-can writes it)."""
+    if len(words) < 3 or words[0] != "send":
+        return None
+    ident = words[1]
+    try:
+        can_id, length = int(ident, 16), int(words[2], 16)
+        data = bytearray.fromhex("".join([w if len(w) == 2 else "0" + w for w in words[3:]]))
+    except ValueError:
+        return None
+    extended = len(ident) != 3
+    if length != len(data) or length > 64 or can_id > (0x1FFFFFFF if extended else 0x7FF):
+        return None
+    message = _received(stamp, can_id, extended, False, data, None)
+    message.is_rx = False
+    return message
+
+
 def _received(
     timestamp: float, can_id: int, extended: bool, error: bool, data: bytearray, channel: Any
 ) -> can.Message:

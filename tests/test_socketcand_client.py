@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 from drives import drive
 from drives.drive import DriveError, Network, _socketcand_send
 from drives.relay import _frame_element
-from drives.socketcand_client import SocketcandConnection
+from drives.socketcand_client import SocketcandConnection, sent_frame_of
 
 
 class Wire:
@@ -310,3 +310,17 @@ def test_tcp_tune_rearms_quick_acks_after_every_read_and_write_as_the_client_doe
     finally:
         for s in (ours, theirs, server):
             s.close()
+
+
+def test_a_send_element_reads_back_as_the_frame_it_sends() -> None:
+    # python-can's client writes a byte as one or two hex digits; an 8-digit id is extended
+    message = sent_frame_of(["send", "201", "3", "1", "1f", "00"], 12.5)
+    assert message is not None
+    assert (message.arbitration_id, message.is_extended_id, message.is_rx) == (0x201, False, False)
+    assert (message.timestamp, message.dlc, bytes(message.data)) == (12.5, 3, b"\x01\x1f\x00")
+    extended = sent_frame_of(["send", "1ABCDEF0", "0"], 0.0)
+    assert (
+        extended is not None and extended.is_extended_id and extended.arbitration_id == 0x1ABCDEF0
+    )
+    for words in ("send 201 2 01", "send 201 1 zz", "send 800 0", "frame 201 1.0 01", "send 201"):
+        assert sent_frame_of(words.split(), 0.0) is None, words
