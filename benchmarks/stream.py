@@ -9,7 +9,8 @@ run's length), closed loop (computed torque, eq 6.3):
    the host's price of sleeping: the loop's control law timed back to back, right after a
    1 ms sleep and after 1 ms of spinning (:func:`cold_start`);
 1. armdrive in-process: the embedded default (simulated drives on the in-process virtual
-   bus, answering inline in the loop's thread; their CPU is shown apart), without and with
+   bus, answering inline in the loop's thread; their CPU is shown apart; the loop's whole
+   cycle compiled on python-can frames, :func:`drives.cycle_kernel.frames`), without and with
    the recording `armdrive stream` makes by default (MCAP, its writer process; the
    recording issue's cost in the loop);
 2. armdrive across processes: `armdrive bus serve` and `armdrive sim-drives` in their own
@@ -439,8 +440,7 @@ def ours(robot: Robot, bus: Any = None, record: Path | None = None) -> dict[str,
         )
     if not summary.scheduling.startswith("SCHED_FIFO"):
         print(f"    (scheduling: {summary.scheduling})")
-    if bus is not None:
-        print(f"    (cycle: {summary.cycle})")
+    print(f"    (cycle: {summary.cycle})")
     return {
         "missed": 100.0 * summary.missed_deadlines / reached,
         "missed_wake": 100.0 * summary.late_wakes / reached,

@@ -535,6 +535,8 @@ class Cia402Drive(Drive):
             newton_metre_per_per_mille=self._newton_metre_per_per_mille,
             statusword=self.statusword,
             sync=SYNC_ID,
+            rpdo1_frame=self._rpdo1,
+            sync_frame=self._sync,
         )
 
     def _send_reference(self, value: float) -> None:
@@ -686,6 +688,10 @@ class CyclicPdos:
     newton_metre_per_per_mille: float
     statusword: int | None  # the last one read
     sync: int
+    # the frames the drive sends them in, preallocated: its RPDO1 (data packed in place) and
+    # the SYNC (:meth:`Cia402Drive.end_of_cycle`)
+    rpdo1_frame: can.Message
+    sync_frame: can.Message
 
 
 def _cia402(drives: Iterable[Drive]) -> Iterator[Cia402Drive]:

@@ -5,13 +5,18 @@ times over after each sleep (the host's price of sleeping, see ``benchmarks/stre
 Here that work is compiled, on a process image of the drives (arrays, no objects), in one
 call a cycle:
 
-* :func:`command`, on any bus and for drives of any protocol: the supervisor's rules, the
-  law and every drive's reference, clamped; the drives' own decoders fill the image's
-  feedback and their encoders send the references (:meth:`Drive.send_clamped`);
-* :func:`exchange`, on python-can's socketcand connection (the relay) with CiA 402 drives:
-  the whole cycle, reading and writing the stream itself.
+* :func:`command`, for drives of any protocol on any bus: the supervisor's rules, the law
+  and every drive's reference, clamped; the drives' own decoders fill the image's feedback
+  and their encoders send the references (:meth:`Drive.send_clamped`);
+* with CiA 402 drives, the whole cycle: :func:`exchange` on python-can's socketcand
+  connection (the relay), reading and writing the stream itself, and :func:`frames` on any
+  other bus (the embedded default's in-process bus, ``virtual``, ``socketcan``), on the
+  python-can frames the loop takes off the bus (:meth:`Network.take_waiting`): their ids
+  and data in a table (:meth:`CompiledCycle.table`), and each drive's RPDO1 data for the
+  drives' own preallocated frames, which the loop sends (:meth:`Network.send_frames`).
 
-:func:`exchange`'s steps:
+The whole cycle's steps (:func:`exchange`'s; :func:`frames` takes the same frames from its
+table, and fills RPDO1 data where 4. writes text):
 
 1. the read: every complete ``< frame ... >`` element of the socketcand stream that is a
    drive's steady cyclic traffic is decoded into the image (TPDO1: theta and omega through
@@ -30,14 +35,17 @@ call a cycle:
    spelling :meth:`Network.send` batches them.
 
 The loop reads the socket into ``rx``, calls :func:`exchange` once, dispatches the spans,
-and writes ``tx``; a fault, a stop or a span's fault ends the cycle before the write, as
-in the Python cycle. The arithmetic is the Python cycle's, operation for operation, and the
-tests run both on the same traffic and compare what they sent.
+and writes ``tx`` (or takes the frames, calls :func:`frames`, dispatches those it left, and
+sends); a fault, a stop or a left frame's fault ends the cycle before the write, as in the
+Python cycle. A frame left is decoded on the image stored into the drives' feedback, which
+is then taken back (:meth:`CompiledCycle.hand_over`). The arithmetic is the Python
+cycle's, operation for operation, and the tests run both on the same traffic and compare
+what they sent.
 
 Supported (:func:`unsupported` names the reason otherwise, and the loop runs in Python):
 two joints in closed mode (the law is the two-link closed form), numba importable, and
 neither ``ARMDRIVE_NO_NUMBA`` nor ``ARMDRIVE_PYTHON_CYCLE`` set to 1. :func:`partial` names
-why :func:`command` runs where :func:`exchange` does not.
+why :func:`command` runs where the whole cycle does not.
 """
 
 from __future__ import annotations
@@ -60,6 +68,8 @@ from manipulator.control_kernel import (
 )
 
 if TYPE_CHECKING:
+    import can
+
     from drives.cia402 import CyclicPdos
     from drives.drive import Network
     from drives.stream import StreamLoop
@@ -205,6 +215,14 @@ def _take(rx, start, end, routes, joint, image, now) -> bool:
             half = -1
     if half >= 0:
         return False
+    return _apply(can_id, word, length, routes, joint, image, now)
+
+
+@inline
+def _apply(can_id, word, length, routes, joint, image, now) -> bool:
+    """Decode a frame of a routed id, its ``length`` data bytes the little-endian ``word``,
+    into the image if it is a drive's steady cyclic frame; False, having changed nothing but
+    a TPDO2's remembered statusword, for anything else."""
     route = routes[can_id]
     i = route // ROUTE_KINDS
     kind = route % ROUTE_KINDS
@@ -366,6 +384,15 @@ def _send(joint, image, record, gear, plan, k, i, torque, speed, acceleration, s
 
 
 @inline
+def _rpdo1_byte(joint, image, i, b) -> int:
+    """Byte b of drive i's RPDO1: the controlword, then the reference, little-endian."""
+    word, shift = (
+        (int(joint[CONTROLWORD, i]), 8 * b) if b < 2 else (int(image[REFERENCE, i]), 8 * (b - 2))
+    )
+    return (word >> shift) & 0xFF  # two's complement for a negative reference
+
+
+@inline
 def _write(joint, image, heads, tx, sync_length) -> int:
     """Every drive's RPDO1 (controlword, then the reference, little-endian) and the SYNC as
     ``< send >`` elements into tx; returns their length."""
@@ -375,11 +402,8 @@ def _write(joint, image, heads, tx, sync_length) -> int:
         for b in range(int(joint[HEAD_LENGTH, i])):
             tx[o] = heads[i, b]
             o += 1
-        controlword = int(joint[CONTROLWORD, i])
-        reference = int(image[REFERENCE, i])
         for b in range(int(joint[DATA_BYTES, i])):
-            word, shift = (controlword, 8 * b) if b < 2 else (reference, 8 * (b - 2))
-            byte = (word >> shift) & 0xFF  # two's complement for a negative reference
+            byte = _rpdo1_byte(joint, image, i, b)
             tx[o] = _SPACE
             tx[o + 1] = _HEX_DIGITS[byte >> 4]
             tx[o + 2] = _HEX_DIGITS[byte & 0xF]
@@ -473,6 +497,48 @@ def exchange(rx, routes, joint, image, record, plan, arm, gear, heads, tx, spans
         io[IO_WRITTEN] = _write(joint, image, heads, tx, int(io[IO_SYNC_LENGTH]))
 
 
+@inline
+def _take_frames(ids, data, lengths, count, routes, joint, image, now, taken) -> int:
+    """Take the steady cyclic frames of the table's first ``count`` (frame j: id ids[j], -1
+    for one the kernel must leave, and its lengths[j] <= 8 bytes at data[8 j:]): taken[j]
+    1 for each decoded into the image, 0 for each left. Returns how many were left."""
+    left = 0
+    for j in range(count):
+        can_id = ids[j]
+        took = False
+        if 0 <= can_id <= 0x7FF and routes[can_id] != NO_ROUTE:
+            length = lengths[j]
+            word = 0
+            for b in range(length):
+                word |= int(data[8 * j + b]) << (8 * b)
+            took = _apply(can_id, word, length, routes, joint, image, now)
+        taken[j] = took
+        if not took:
+            left += 1
+    return left
+
+
+@jit
+def frames(ids, data, lengths, routes, joint, image, record, plan, arm, gear, taken, payloads, io):
+    """The whole cycle on python-can frames (module docstring): the first io[IO_LENGTH] of
+    the received table (:func:`_take_frames`) taken, then the rules, the law and the
+    references; each drive's RPDO1 data at payloads[8 i:] (io[IO_WRITTEN]: the number of
+    RPDO1s, 0: nothing to send, the cycle stops). io[IO_SPANS]: the frames left to the
+    drives' decoders, io[IO_TAKEN]: those taken."""
+    count = int(io[IO_LENGTH])
+    left = _take_frames(ids, data, lengths, count, routes, joint, image, io[IO_NOW], taken)
+    io[IO_SPANS] = left
+    io[IO_TAKEN] = count - left
+    io[IO_WRITTEN] = 0
+    _command(joint, image, record, plan, arm, gear, io)
+    if io[IO_STATUS] == OK:
+        n = joint.shape[1]
+        for i in range(n):
+            for b in range(int(joint[DATA_BYTES, i])):
+                payloads[8 * i + b] = _rpdo1_byte(joint, image, i, b)
+        io[IO_WRITTEN] = n
+
+
 @jit
 def command(joint, image, record, plan, arm, gear, io):
     """The rules, the law and the references of a cycle whose frames the drives' own
@@ -500,11 +566,9 @@ def unsupported(loop: StreamLoop) -> str | None:
 
 def partial(loop: StreamLoop) -> str | None:
     """Why ``loop``'s frames are read and written in Python around :func:`command`, where
-    :func:`exchange` would take the whole cycle (None: it does)."""
+    :func:`exchange` or :func:`frames` would take the whole cycle (None: one does)."""
     from drives.cia402 import Cia402Drive
 
-    if loop.network.connection is None:
-        return "not on python-can's socketcand client"
     for drive in loop.drives.drives:
         if not isinstance(drive, Cia402Drive):
             return f"{drive.name} is a {drive.protocol} drive"
@@ -526,6 +590,9 @@ def precompile(joints: int = 2) -> None:
     spans = np.zeros((SPANS, 2), dtype=np.int64)
     exchange(rx, routes, joint, image, record, plan, arm, gear, heads,
              np.zeros(TX, dtype=np.uint8), spans, spans.copy(), io)  # fmt: skip
+    table = np.zeros(SPANS, dtype=np.int64)
+    frames(table, np.zeros(8 * SPANS, dtype=np.uint8), table, routes, joint, image, record,
+           plan, arm, gear, table, np.zeros(8 * joints, dtype=np.uint8), io)  # fmt: skip
     command(joint, image, record, plan, arm, gear, io)
 
 
@@ -586,11 +653,24 @@ class CompiledCycle:
         self.io[IO_CLOSED] = loop.mode == "closed"
         self.io[IO_TIMEOUT_CYCLES] = loop.robot.spec.stream.feedback_timeout_cycles
         self.io[IO_SMOOTHING] = loop.references.smoothing
+        # The whole cycle on python-can's socketcand connection: its text read and written.
+        self.text = whole and loop.network.connection is not None
         self.spans = np.zeros((SPANS, 2), dtype=np.int64)
         self.taken = np.zeros((SPANS, 2), dtype=np.int64)
-        self.rx = bytearray(65536 + 4096 if whole else 0)
+        self.rx = bytearray(65536 + 4096 if self.text else 0)
         self.rx_array = np.frombuffer(self.rx, dtype=np.uint8)
-        self.tx = np.zeros(TX if whole else 0, dtype=np.uint8)
+        self.tx = np.zeros(TX if self.text else 0, dtype=np.uint8)
+        # On any other bus, python-can frames: those received, a table of SPANS (their ids,
+        # -1 for one the kernel leaves; their data, 8 bytes a row; lengths; taken or not),
+        # and each drive's RPDO1 data, 8 bytes a drive, for the frames the drives send.
+        self.frame_ids = np.full(SPANS, -1, dtype=np.int64)
+        self.frame_bytes = bytearray(8 * SPANS)
+        self.frame_data = np.frombuffer(self.frame_bytes, dtype=np.uint8)
+        self.frame_lengths = np.zeros(SPANS, dtype=np.int64)
+        self.frame_taken = np.zeros(SPANS, dtype=np.int64)
+        self.payload_bytes = bytearray(8 * n)
+        self.payloads = np.frombuffer(self.payload_bytes, dtype=np.uint8)
+        self.frames_sent: list[can.Message] = []  # the RPDO1s, then the SYNC
         if whole:
             self._route(loop)
 
@@ -617,6 +697,7 @@ class CompiledCycle:
         sync = f"< send {pdos[0].sync:03X} 0  >".encode("ascii")
         heads[len(pdos), : len(sync)] = np.frombuffer(sync, dtype=np.uint8)
         self.io[IO_SYNC_LENGTH] = len(sync)
+        self.frames_sent = [pdo.rpdo1_frame for pdo in pdos] + [pdos[0].sync_frame]
 
     def load(self) -> None:
         """The image from the enabled drives' feedback, as the Python cycles left it; for
@@ -624,14 +705,10 @@ class CompiledCycle:
         their controlword, their last statusword)."""
         from drives.cia402 import Cia402Drive
 
+        self.pull()
         joint, image = self.joint, self.image
         for i, drive in enumerate(self.drives):
-            feedback = drive.feedback
-            image[THETA, i] = feedback.position
-            image[OMEGA, i] = feedback.velocity
-            image[TORQUE_ACTUAL, i] = feedback.torque
-            image[UPDATES, i] = image[LAST_UPDATES, i] = feedback.updates
-            image[HEARTBEAT, i] = feedback.heartbeat
+            image[LAST_UPDATES, i] = image[UPDATES, i]
             image[CLAMPED, i] = drive.counters.clamped
             image[COMMANDS, i] = drive.counters.commands
             if self.whole:
@@ -640,7 +717,25 @@ class CompiledCycle:
                 joint[RANGE_LOW, i], joint[RANGE_HIGH, i] = pdo.reference_range
                 joint[CONTROLWORD, i] = pdo.controlword
                 joint[NEWTON_METRE_PER_PER_MILLE, i] = pdo.newton_metre_per_per_mille
-                image[STATUSWORD, i] = -1.0 if pdo.statusword is None else pdo.statusword
+
+    def pull(self) -> None:
+        """The drives' feedback (and, for the whole cycle, their last statusword) into the
+        image: at :meth:`load`, and after their decoders took frames the kernel left, with
+        the image stored into their feedback first (:meth:`store`): a frame left is decoded
+        after those the kernel took from the same read."""
+        from drives.cia402 import Cia402Drive
+
+        image = self.image
+        for i, drive in enumerate(self.drives):
+            feedback = drive.feedback
+            image[THETA, i] = feedback.position
+            image[OMEGA, i] = feedback.velocity
+            image[TORQUE_ACTUAL, i] = feedback.torque
+            image[UPDATES, i] = feedback.updates
+            image[HEARTBEAT, i] = feedback.heartbeat
+            if self.whole:
+                statusword = cast(Cia402Drive, drive).statusword
+                image[STATUSWORD, i] = -1.0 if statusword is None else statusword
 
     def store(self, now: float) -> None:
         """The image back into the drives' feedback and counters (``now``: the stamp of the
@@ -660,13 +755,75 @@ class CompiledCycle:
             feedback.torque = float(image[TORQUE_ACTUAL, i])
             feedback.heartbeat = max(feedback.heartbeat, float(image[HEARTBEAT, i]))
 
+    def table(self, waiting: list[can.Message]) -> int:
+        """The first :data:`SPANS` of the python-can frames ``waiting`` into the table
+        :func:`frames` takes them from: a standard data frame of up to 8 bytes by its id,
+        anything else as -1 (left to the drives' decoders). Returns how many went in."""
+        ids, lengths, data = self.frame_ids, self.frame_lengths, self.frame_bytes
+        count = min(len(waiting), SPANS)
+        for j in range(count):
+            message = waiting[j]
+            frame = message.data
+            size = len(frame)
+            if (
+                size > 8
+                or message.is_extended_id
+                or message.is_remote_frame
+                or message.is_error_frame
+            ):
+                ids[j] = -1
+            else:
+                ids[j] = message.arbitration_id
+                lengths[j] = size
+                data[8 * j : 8 * j + size] = frame
+        return count
+
+    def hand_over_text(self, network: Network, now: float) -> None:
+        """After :func:`exchange`: the spans of the read it left, in order, to the drives' own
+        decoders (:meth:`Network.dispatch_text`), on the image stored into their feedback
+        and taken back after (:meth:`pull`); raises what a decoder raises."""
+        self.store(now)
+        try:
+            rx = self.rx
+            for first, end in self.spans[: int(self.io[IO_SPANS])].tolist():
+                network.dispatch_text(rx[first:end].decode("ascii", "replace"))
+        finally:
+            self.pull()
+
+    def hand_over(
+        self, network: Network, waiting: list[can.Message], count: int, now: float
+    ) -> bool:
+        """After :func:`frames` on the table of ``waiting`` (its first ``count``): in the
+        order they came, the frames the kernel took to the network's taps as received, and
+        the rest to the drives' own decoders (:meth:`Network.dispatch`: judged, counted,
+        tapped), on the image stored into their feedback and taken back after
+        (:meth:`pull`). Returns whether any were left; raises what a decoder raises."""
+        from drives.drive import Direction
+
+        left = bool(self.io[IO_SPANS]) or count < len(waiting)
+        if left:
+            self.store(now)
+        try:
+            taps = network.tapped
+            for message, took in zip(waiting, self.frame_taken[:count].tolist(), strict=False):
+                if not took:
+                    network.dispatch(message)
+                elif taps:
+                    network.tap(message, Direction.RX)
+            for message in waiting[count:]:
+                network.dispatch(message)
+        finally:
+            if left:
+                self.pull()
+        return left
+
     def warm(self) -> None:
         """Compile (or load from numba's cache) before the first cycle, on copies."""
         io = self.io.copy()
         io[IO_LENGTH] = 0
         image, record = self.image.copy(), self.record.copy()
         arrays = (self.joint, image, record, self.plan, self.arm, self.gear)
-        if self.whole:
+        if self.text:
             exchange(
                 self.rx_array,
                 self.routes,
@@ -675,6 +832,17 @@ class CompiledCycle:
                 self.tx.copy(),
                 self.spans.copy(),
                 self.taken.copy(),
+                io,
+            )
+        elif self.whole:
+            frames(
+                self.frame_ids,
+                self.frame_data,
+                self.frame_lengths,
+                self.routes,
+                *arrays,
+                self.frame_taken.copy(),
+                self.payloads.copy(),
                 io,
             )
         else:

@@ -26,7 +26,7 @@ import logging
 import math
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar
@@ -97,6 +97,11 @@ class Network:
         )
         self._recv = bus.recv  # where there is no connection to read
         self._answers_inline: Callable[[], bool] | None = getattr(bus, "answers_inline", None)
+        # The in-process bus's own: every waiting frame at once, answers run in this thread.
+        self._take_waiting: Callable[[], list[can.Message]] | None = getattr(
+            bus, "take_waiting", None
+        )
+        self._answer_owed: Callable[[], None] | None = getattr(bus, "answer_owed", None)
         import can
 
         self._errors = (can.CanError, OSError)  # what a bus raises that is a bus error
@@ -133,6 +138,24 @@ class Network:
         except self._errors as exc:
             raise self.bus_error("send", exc) from None
         self.sent += 1
+
+    def send_frames(self, messages: Sequence[can.Message]) -> None:
+        """:meth:`send` of each frame in order, in one call (a compiled cycle's frames)."""
+        if self._write_raw is not None or self._batch is not None:
+            with self.batch():
+                for message in messages:
+                    self.send(message)
+            return
+        clock, taps, send = self.clock, self._taps, self.bus.send
+        for message in messages:
+            message.timestamp = clock()
+            for tap in taps:
+                tap(message, Direction.TX)
+            try:
+                send(message)
+            except self._errors as exc:
+                raise self.bus_error("send", exc) from None
+            self.sent += 1
 
     def batch(self) -> AbstractContextManager[None]:
         """On a ``socketcand`` bus, the frames sent in the block leave together at its end,
@@ -194,6 +217,8 @@ class Network:
             self.bus_errors += 1
             self.last_error = "error frame on the bus"
             return
+        if message.is_extended_id:  # a 29-bit id: none of the protocols' 11-bit COB-ids
+            return
         # A snapshot: a callback may (un)subscribe while the frame is being handed out.
         for callback in self._routes.get(message.arbitration_id, ()):
             try:
@@ -234,6 +259,22 @@ class Network:
             except self._errors as exc:
                 raise self.bus_error("receive", exc) from None
         return self._dispatch_waiting(connection)
+
+    def take_waiting(self) -> list[can.Message]:
+        """Every frame waiting on the bus now, taken but neither counted, tapped nor
+        dispatched: a compiled cycle's read (:mod:`drives.cycle_kernel`), which decodes the
+        steady ones itself and hands the rest to :meth:`dispatch`. Not on a socketcand
+        connection (its read is text: :meth:`dispatch_text`)."""
+        try:
+            if self._take_waiting is not None:
+                return self._take_waiting()
+            taken = []
+            recv = self._recv
+            while (message := recv(timeout=0.0)) is not None:
+                taken.append(message)
+            return taken
+        except self._errors as exc:
+            raise self.bus_error("receive", exc) from None
 
     def _dispatch_waiting(self, connection: SocketcandConnection) -> int:
         """Dispatch the frames the connection has parsed, count the elements it could not."""
@@ -283,6 +324,12 @@ class Network:
         take the replies; on any other bus, nothing."""
         if self._answers_inline is not None and self._answers_inline():
             self.poll(0.0)
+
+    def answer(self) -> None:
+        """:meth:`settle` without taking the replies: they wait for the next read (a compiled
+        cycle's :meth:`take_waiting`)."""
+        if self._answer_owed is not None:
+            self._answer_owed()
 
     def wait_for(self, predicate: Callable[[], bool], timeout: float, what: str) -> None:
         """Poll until ``predicate()`` holds, or raise :class:`DriveTimeoutError` naming ``what``."""

@@ -90,6 +90,29 @@ class InProcessBus(VirtualBus):
         except queue.Empty:
             return None
 
+    def take_waiting(self) -> list[can.Message]:
+        """Every frame :meth:`recv` would return now, taken at once: this bus's own frames
+        waiting, then (if answers are owed to it) the replies of inline-served buses."""
+        if not self._open:
+            self._check_if_open()  # raises python-can's error
+        own = self.queue
+        if self._filters is not None:
+            taken = []
+            while (message := self.recv(0.0)) is not None:
+                taken.append(message)
+            return taken
+        taken = [own.get_nowait() for _ in range(own.qsize())]
+        if _served and not _answering.active:  # answers_inline(), without the call
+            _answer_waiting(self)
+            taken.extend([own.get_nowait() for _ in range(own.qsize())])
+        return taken
+
+    def answer_owed(self) -> None:
+        """Run the answers inline-served buses owe to frames waiting for them, as a receive
+        on this bus runs them, and leave their replies waiting here."""
+        if _served and not _answering.active:
+            _answer_waiting(self)
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """python-can's virtual ``send``: a copy of ``msg`` to every other bus on the
         channel, built slot by slot as :func:`unchecked_message` builds one."""

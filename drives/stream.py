@@ -113,7 +113,8 @@ class StreamSummary:
     drives_cpu_per_cycle: float = 0.0  # simulated drives answered in the loop's thread
     scheduling: str = "normal"  # the loop thread's: "SCHED_FIFO 50", or why not
     # which cycle ran: "compiled" (the whole relay cycle, drives.cycle_kernel), "compiled
-    # rules and law (frames in Python: why)", or "python: why not"
+    # (python-can frames)" (the whole cycle on any other bus), "compiled rules and law
+    # (frames in Python: why)", or "python: why not"
     cycle: str = "python"
     dropped_records: int = 0
 
@@ -300,8 +301,10 @@ class StreamLoop:
             self._stop_all(summary)
             return summary
         with realtime(self.robot.spec.stream.realtime_priority) as scheduling:
-            if compiled is not None and compiled.whole:
+            if compiled is not None and compiled.text:
                 cycles, cpu, guest = self._compiled_cycles(summary, lateness, compute, compiled)
+            elif compiled is not None and compiled.whole:
+                cycles, cpu, guest = self._frame_cycles(summary, lateness, compute, compiled)
             else:
                 cycles, cpu, guest = self._cycles(summary, lateness, compute, compiled)
             summary.cycles = cycles
@@ -560,7 +563,8 @@ class StreamLoop:
         """The compiled cycle of :mod:`drives.cycle_kernel` for this loop, compiled (or loaded
         from numba's cache) now, before the drives start, and the summary's word for it;
         None and why not where the cycles run in Python. ``compiled``: the relay's whole
-        cycle; ``compiled rules and law``: the frames read and written in Python."""
+        cycle; ``compiled (python-can frames)``: the whole cycle on any other bus;
+        ``compiled rules and law``: the frames read and written in Python."""
         try:
             from drives import cycle_kernel
         except ImportError as error:  # numba missing
@@ -571,8 +575,10 @@ class StreamLoop:
         partial = cycle_kernel.partial(self)
         compiled = cycle_kernel.CompiledCycle(self, whole=partial is None)
         compiled.warm()
-        if partial is None:
+        if compiled.text:
             return compiled, "compiled"
+        if partial is None:
+            return compiled, "compiled (python-can frames)"
         return compiled, f"compiled rules and law (frames in Python: {partial})"
 
     def _compiled_cycles(
@@ -705,8 +711,7 @@ class StreamLoop:
             network.received += int(io[IO_TAKEN])
             if io[IO_SPANS]:  # what the kernel left: the drives' own decoders take it
                 try:
-                    for first, end in spans[: int(io[IO_SPANS])].tolist():
-                        network.dispatch_text(rx[first:end].decode("ascii", "replace"))
+                    compiled.hand_over_text(network, now)
                 except DriveError as exc:
                     self._fault(summary, k, str(exc))
                     break
@@ -776,6 +781,197 @@ class StreamLoop:
         for i in range(len(drives)):
             max_error[i] = float(compiled.image[MAX_ERROR, i])
         connection.partial = rx[:keep].decode("ascii", "replace")
+        if cycles:
+            summary.wake_delay_max = wake_delay_max
+        if collecting:
+            gc.enable()
+        return cycles, cpu, guest
+
+    def _frame_cycles(
+        self,
+        summary: StreamSummary,
+        lateness: np.ndarray,
+        compute: np.ndarray,
+        compiled: CompiledCycle,
+    ) -> tuple[int, float, float]:
+        """:meth:`_cycles` with each cycle's work in one call of
+        :func:`drives.cycle_kernel.frames` on the python-can frames waiting (any bus but
+        python-can's socketcand client, whose text :meth:`_compiled_cycles` reads): the same
+        deadlines, rules, references and counts; the frames the kernel leaves dispatched to
+        the drives' own decoders, and their faults judged, before anything is sent."""
+        from drives.cycle_kernel import (
+            IO_AHEAD,
+            IO_FEEDBACK_LATE,
+            IO_K,
+            IO_LENGTH,
+            IO_NOW,
+            IO_PREVIOUS,
+            IO_SPANS,
+            IO_STATUS,
+            IO_TAKEN,
+            IO_WRITTEN,
+            MAX_ERROR,
+            OK,
+            frames,
+        )
+
+        network = self.network
+        samples = len(self.plan_t)
+        period = self.period
+        clock = self.clock
+        network_clock = network.clock
+        stop_requested = self.stop_request.is_set
+        drives = self.drives.drives
+        recorder = self.recorder
+        plan_t = self.plan_t
+        tapped = network.tapped
+        take_waiting, send_frames, answer = (
+            network.take_waiting,
+            network.send_frames,
+            network.answer,
+        )
+        routes, joint, image, record = (
+            compiled.routes,
+            compiled.joint,
+            compiled.image,
+            compiled.record,
+        )
+        plan, arm, gear = compiled.plan, compiled.arm, compiled.gear
+        ids, data, lengths = compiled.frame_ids, compiled.frame_data, compiled.frame_lengths
+        table, hand_over = compiled.table, compiled.hand_over
+        taken, payloads, io = compiled.frame_taken, compiled.payloads, compiled.io
+        payload_bytes = compiled.payload_bytes  # payloads' memory
+        sent_frames = compiled.frames_sent
+        # each RPDO1's data, filled from the kernel's payloads: (data, first byte, end)
+        rpdo1s = [
+            (frame.data, 8 * i, 8 * i + len(frame.data))
+            for i, frame in enumerate(sent_frames[: len(drives)])
+        ]
+        compiled.load()
+        check_faults = True  # the drives' decoders may have set a fault: judge it
+        reason: str | None = None
+        tighten_timer_slack()
+        collecting = gc.isenabled()
+        gc.disable()
+        cpu_start = time.thread_time()
+        guest_start = self.guest_cpu()
+        thread_cpu = time.thread_time
+        t0 = clock() + period
+        k = 0
+        previous = 0
+        cycles = 0
+        wake_delay_max = -math.inf
+        now = clock()
+        last_start_cpu = thread_cpu()
+        while k < samples:
+            deadline = t0 + k * period
+            remaining = deadline - clock()
+            if remaining > 0:
+                network.idle(remaining)
+            start = clock()
+            start_cpu = thread_cpu()
+            try:
+                waiting = take_waiting()
+            except DriveError as exc:
+                self._fault(summary, k, str(exc))
+                break
+            late = start - deadline
+            if late > wake_delay_max:
+                wake_delay_max = late
+            if late > period:
+                skipped = _skip(
+                    summary, late, period, remaining, start_cpu - last_start_cpu, samples - 1 - k
+                )
+                k += skipped
+                deadline += skipped * period
+                late = start - deadline
+            lateness[k] = late
+            now = network_clock()
+            count = table(waiting)
+            io[IO_K] = k
+            io[IO_PREVIOUS] = previous
+            io[IO_AHEAD] = (k - previous) * period if cycles else 0.0
+            io[IO_NOW] = now
+            io[IO_LENGTH] = count
+            frames(
+                ids,
+                data,
+                lengths,
+                routes,
+                joint,
+                image,
+                record,
+                plan,
+                arm,
+                gear,
+                taken,
+                payloads,
+                io,
+            )
+            network.received += int(io[IO_TAKEN])
+            if tapped or io[IO_SPANS] or count < len(waiting):
+                try:
+                    if hand_over(network, waiting, count, now):
+                        check_faults = True
+                except DriveError as exc:
+                    self._fault(summary, k, str(exc))
+                    break
+            # 2. the supervisor: a stop request first, then per drive in order a fault its
+            # decoders found or a rule the kernel judged, then the limits.
+            if stop_requested():
+                reason = "stop requested (Ctrl-C / SIGTERM)"
+            elif check_faults or io[IO_STATUS] != OK:
+                check_faults = False
+                reason = self._compiled_reason(compiled, now)
+            if reason is not None:
+                self._fault(summary, k, reason)
+                break
+            # 4. the frames (none where a rule the kernel judged held nothing against them)
+            if io[IO_WRITTEN]:
+                for frame, first, end in rpdo1s:
+                    frame[:] = payload_bytes[first:end]
+                try:
+                    send_frames(sent_frames)
+                except DriveError as exc:
+                    self._fault(summary, k, str(exc))
+                    break
+            done = clock()
+            compute[k] = done - start
+            if done - deadline > period:
+                _late_command(
+                    summary,
+                    period,
+                    thread_cpu() - start_cpu,
+                    remaining,
+                    start_cpu - last_start_cpu,
+                    done - start,
+                    late,
+                )
+            elif io[IO_FEEDBACK_LATE] and cycles > 0:
+                summary.missed_deadlines += 1
+                summary.late_feedback += 1
+            cycles += 1
+            previous = k
+            last_start_cpu = start_cpu
+            if recorder is not None:
+                sent, torque, theta, omega, errors = record.tolist()
+                recorder.put(
+                    CycleRecord(
+                        k, plan_t[k], start, late, done - start, sent, torque, theta, omega, errors
+                    )
+                )
+            k += 1
+            try:
+                answer()  # inline simulated drives answer now; the replies wait for the read
+            except DriveError as exc:
+                self._fault(summary, k, str(exc))
+                break
+        cpu = time.thread_time() - cpu_start
+        guest = self.guest_cpu() - guest_start
+        compiled.store(now)
+        max_error = summary.max_error
+        for i in range(len(drives)):
+            max_error[i] = float(compiled.image[MAX_ERROR, i])
         if cycles:
             summary.wake_delay_max = wake_delay_max
         if collecting:

@@ -72,9 +72,14 @@ def relay_bus(relay: RelayHandle, channel: str) -> can.BusABC:
     )
 
 
-def enabled_loop(relay: RelayHandle, name: str, mode: str = "closed") -> Loop:
+def enabled_loop(
+    relay: RelayHandle | None, name: str, mode: str = "closed", bus: can.BusABC | None = None
+) -> Loop:
+    """A loop on ``bus``, or on the relay's socketcand connection."""
     robot = load_robot(CONFIGS / f"{name}.yaml")
-    bus = relay_bus(relay, f"kernel-{name}")
+    if bus is None:
+        assert relay is not None
+        bus = relay_bus(relay, f"kernel-{name}")
     network = Network(bus)
     drive_set = build_drives(robot, network)
     loop = StreamLoop(robot, plan(robot), network, drive_set, mode)
@@ -87,7 +92,8 @@ def enabled_loop(relay: RelayHandle, name: str, mode: str = "closed") -> Loop:
         drive.nmt_state = NmtState.OPERATIONAL
         drive._running = True
     written: list[str] = []
-    network._write_raw = written.append  # the Python cycle's write, kept
+    if network.connection is not None:
+        network._write_raw = written.append  # the Python cycle's write, kept
     compiled = kernel.CompiledCycle(loop, whole=True)
     compiled.load()
     return Loop(robot, loop, network, drives, compiled, written)
@@ -366,10 +372,7 @@ def test_a_stream_cut_into_reads_anywhere_ends_as_the_python_reads_of_it(
         for k, read in enumerate(reads):  # as the loop reads and keeps an open element
             text = kept + read
             run_kernel(compiled_side, text, k + 1, k)
-            spans = compiled.spans[: int(compiled.io[kernel.IO_SPANS])].tolist()
-            raw = text.encode("ascii")
-            for first, end in spans:
-                compiled_side.network.dispatch_text(raw[first:end].decode("ascii"))
+            compiled.hand_over_text(compiled_side.network, k + 1.0)
             kept = text[int(compiled.io[kernel.IO_CONSUMED]) :]
             assert len(kept) <= MAX_PARTIAL
         compiled.store(compiled.io[kernel.IO_NOW])
@@ -380,6 +383,7 @@ def test_a_stream_cut_into_reads_anywhere_ends_as_the_python_reads_of_it(
         for ours, theirs in zip(compiled_side.drives, python_side.drives, strict=True):
             a, b = ours.feedback, theirs.feedback
             assert (a.fault, a.state, a.updates) == (b.fault, b.state, b.updates)
+            assert a.torque == b.torque or a.torque != a.torque and b.torque != b.torque
             assert ours.statusword == theirs.statusword
             assert ours.nmt_state == theirs.nmt_state
             if b.updates:
@@ -421,13 +425,20 @@ def test_the_kernel_is_used_only_where_it_applies(relay: RelayHandle) -> None:
         assert word == "compiled rules and law (frames in Python: shoulder is a odrive drive)"
     finally:
         bus.shutdown()
+    made = enabled_loop(None, "example_3a", bus=can.Bus(interface="virtual", channel="which"))
+    try:  # any other bus: the whole cycle on python-can frames
+        compiled, word = made.loop._compiled_cycle()
+        assert compiled is not None and compiled.whole and not compiled.text
+        assert word == "compiled (python-can frames)"
+    finally:
+        made.close()
 
 
-def signatures() -> tuple[list[Any], list[Any]]:
+def signatures() -> tuple[list[Any], ...]:
     """The argument types the kernels have been compiled for (numba's dispatchers)."""
-    return (
-        list(cast(Any, kernel.exchange).signatures),
-        list(cast(Any, kernel.command).signatures),
+    return tuple(
+        list(cast(Any, dispatcher).signatures)
+        for dispatcher in (kernel.exchange, kernel.frames, kernel.command)
     )
 
 
@@ -439,6 +450,12 @@ def test_precompile_compiles_what_a_loop_then_calls(relay: RelayHandle) -> None:
     try:  # a two-joint loop's kernels, both forms: no new compilation
         made.compiled.warm()
         kernel.CompiledCycle(made.loop, whole=False).warm()
+    finally:
+        made.close()
+    made = enabled_loop(None, "example_3a", bus=can.Bus(interface="virtual", channel="warm"))
+    try:  # and the whole cycle on python-can frames
+        assert not made.compiled.text
+        made.compiled.warm()
     finally:
         made.close()
     assert signatures() == compiled

@@ -230,7 +230,9 @@ def test_a_drive_stuck_in_idle_times_out_naming_its_state(
 
     def idle_heartbeats(duration: float) -> None:
         rig.now += duration
-        rig.drive_network.send(can.Message(arbitration_id=heartbeat_id, data=idle))
+        rig.drive_network.send(
+            can.Message(arbitration_id=heartbeat_id, data=idle, is_extended_id=False)
+        )
 
     rig.host_network._pump = idle_heartbeats
     with pytest.raises(DriveTimeoutError, match="last heartbeat: IDLE, no axis error"):
@@ -322,7 +324,12 @@ def test_torque_feedback_when_the_odrive_sends_it(
     rig.sim.motor_current = 2.0
     rig.sim.motor_torque = 2.0 * 0.12
     rig.host_network.send(
-        can.Message(arbitration_id=frames.arbitration_id(0, getter), is_remote_frame=True, dlc=8)
+        can.Message(
+            arbitration_id=frames.arbitration_id(0, getter),
+            is_extended_id=False,
+            is_remote_frame=True,
+            dlc=8,
+        )
     )
     rig.cycle(0.0)
     assert rig.drive.feedback.torque == pytest.approx(0.24)
@@ -433,7 +440,11 @@ def test_frames_of_other_nodes_are_not_ours(rigs: Callable[..., Rig], shoulder: 
     rig.drive.start()
     other = frames.arbitration_id(1, CommandId.GET_ENCODER_ESTIMATES)
     rig.drive_network.send(
-        can.Message(arbitration_id=other, data=frames.encode_encoder_estimates(9.0, 9.0))
+        can.Message(
+            arbitration_id=other,
+            data=frames.encode_encoder_estimates(9.0, 9.0),
+            is_extended_id=False,
+        )
     )
     updates = rig.drive.feedback.updates
     Network.poll(rig.host_network, 0.0)

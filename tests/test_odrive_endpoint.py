@@ -55,7 +55,11 @@ class Wire:
     def send(self, command: CommandId, data: bytes = b"", node_id: int = NODE) -> None:
         """A frame from the host to the simulated drive."""
         self.network.dispatch(
-            can.Message(arbitration_id=frames.arbitration_id(node_id, command), data=data)
+            can.Message(
+                arbitration_id=frames.arbitration_id(node_id, command),
+                data=data,
+                is_extended_id=False,
+            )
         )
 
     def request(self, command: CommandId, node_id: int = NODE) -> None:
@@ -63,6 +67,7 @@ class Wire:
         self.network.dispatch(
             can.Message(
                 arbitration_id=frames.arbitration_id(node_id, command),
+                is_extended_id=False,
                 is_remote_frame=True,
                 dlc=8,
             )

@@ -339,14 +339,20 @@ def python_cycle() -> Iterator[None]:
 
 
 def assert_cycle(summary: StreamSummary, transport: str) -> None:
-    """Which cycle ran: the relay's whole cycle compiled for a CiA 402 arm; in-process, the
-    rules and law compiled; or the Python cycle where it was asked for."""
+    """Which cycle ran: the whole cycle compiled for a CiA 402 arm, on the relay's text or
+    in-process on python-can frames; in-process with ODrive drives, the rules and law
+    compiled; or the Python cycle where it was asked for."""
+    odrive = summary.robot == "odrive-arm"
     expected = {
         "relay": "compiled",
-        "in-process": "compiled rules and law (frames in Python: ",
+        "in-process": (
+            "compiled rules and law (frames in Python: shoulder is a odrive drive)"
+            if odrive
+            else "compiled (python-can frames)"
+        ),
         "python-cycle": f"python: {PYTHON_CYCLE}=1",
     }[transport]
-    assert summary.cycle.startswith(expected), summary.cycle
+    assert summary.cycle == expected, summary.cycle
 
 
 def after(embedded: Any, seconds: float, action: Callable[[], None]) -> None:
@@ -478,7 +484,7 @@ def test_a_lost_heartbeat_stops_the_run(transport: str) -> None:
 
 @pytest.mark.parametrize(
     ("transport", "name"),
-    [("in-process", "odrive_arm"), ("python-cycle", "odrive_arm")],
+    [("in-process", "odrive_arm"), ("in-process", "example_3a"), ("python-cycle", "odrive_arm")],
 )
 def test_missing_feedback_stops_the_run(transport: str, name: str) -> None:
     bot = robot(name)
@@ -652,7 +658,7 @@ def test_a_stalled_stepper_is_caught_as_lost_steps(transport: str) -> None:
 
 @pytest.mark.parametrize(
     ("transport", "name"),
-    [("in-process", "odrive_arm"), ("python-cycle", "odrive_arm")],
+    [("in-process", "odrive_arm"), ("in-process", "example_3a"), ("python-cycle", "odrive_arm")],
 )
 def test_garbled_frames_are_counted_and_the_run_goes_on(transport: str, name: str) -> None:
     bot = robot(name, patient=True)
@@ -722,7 +728,6 @@ def test_a_recording_through_the_relay_holds_the_frames_on_the_bus(
     the recording's writer (or, where a tap takes only Messages, as Messages): what it
     recorded is what the drives' side of the relay saw."""
     from drives.mcap_recording import McapSink
-    from drives.replay import load_recording
 
     texts = []
     add_text = McapSink.add_text
@@ -750,6 +755,45 @@ def test_a_recording_through_the_relay_holds_the_frames_on_the_bus(
         assert Direction.RX in texts and Direction.TX in texts
     else:
         assert texts == []
+    assert_recorded_as_on_the_bus(record, on_the_bus, bot, summary)
+
+
+def test_an_in_process_recording_holds_the_frames_on_the_bus(tmp_path: Path) -> None:
+    """The compiled cycle on python-can frames hands the recording the frames it takes
+    itself as well as those its decoders take, and those it sends."""
+    bot = robot("example_3a", patient=True)
+    # The drives' side of the bus; each drive's boot-up (CiA 301) went out as it was made,
+    # before the tap could be added.
+    boot_ups = [(0x700 + joint.drive.node_id, b"\x00") for joint in bot.joints]
+    on_the_bus: dict[Direction, list[tuple[int, bytes]]] = {
+        Direction.RX: [],
+        Direction.TX: boot_ups,
+    }
+
+    def tap(message: can.Message, direction: Direction) -> None:
+        on_the_bus[direction].append((message.arbitration_id, bytes(message.data)))
+
+    def on_ready(embedded: EmbeddedBus | None) -> None:
+        assert embedded is not None
+        embedded.drives.network.add_tap(tap)
+
+    record = tmp_path / "run.mcap"
+    summary = run_stream(bot, record=record, on_ready=on_ready)
+    assert_cycle(summary, "in-process")
+    assert summary.faults == [] and summary.cycles > 1000
+    assert_recorded_as_on_the_bus(record, on_the_bus, bot, summary)
+
+
+def assert_recorded_as_on_the_bus(
+    record: Path,
+    on_the_bus: dict[Direction, list[tuple[int, bytes]]],
+    bot: Robot,
+    summary: StreamSummary,
+) -> None:
+    """The recording holds what the drives' side of the bus saw: what they received, every
+    frame in order; of what they sent, only frames they sent, every cycle's TPDO1 of each."""
+    from drives.replay import load_recording
+
     frames = load_recording(record, frames=True).frames
     assert frames is not None
 
@@ -767,7 +811,7 @@ def test_a_recording_through_the_relay_holds_the_frames_on_the_bus(
     # Received: only what the drives sent (the last answers may come after the loop's end),
     # every cycle's TPDO1 of each drive among them.
     recorded, sent = Counter(seen(True)), Counter(on_the_bus[Direction.TX])
-    assert recorded and recorded <= sent
+    assert recorded and recorded <= sent, recorded - sent
     for joint in bot.joints:
         tpdo1 = tpdo_id(1, joint.drive.node_id)
         assert sum(n for (can_id, _), n in recorded.items() if can_id == tpdo1) >= summary.cycles
