@@ -596,6 +596,15 @@ def precompile(joints: int = 2) -> None:
     command(joint, image, record, plan, arm, gear, io)
 
 
+def bound(kernel: Callable[..., None], *arrays: Any) -> Callable[..., None]:
+    """``kernel``'s compiled code for these arguments' types, to be called on exactly these
+    arrays (a loop's, made once) without numba's type dispatch on every call: half a
+    microsecond warm, several right after a sleep. The kernel itself where it has not been
+    compiled for them."""
+    compiled = getattr(kernel, "overloads", {}).get(tuple(numba.typeof(a) for a in arrays))
+    return kernel if compiled is None else cast(Callable[..., None], compiled.entry_point)
+
+
 class CompiledCycle:
     """The arrays the kernel works on, built from a loop's drives and plan before the drives
     start (with the kernel compiled, or loaded from numba's cache: a gap between the drives'

@@ -355,7 +355,6 @@ class StreamLoop:
         if compiled is not None:
             from drives import cycle_kernel as kernel
 
-            command = kernel.command
             io, record = compiled.io, compiled.record
             joint, image, plan, arm, gear = (
                 compiled.joint,
@@ -364,6 +363,7 @@ class StreamLoop:
                 compiled.arm,
                 compiled.gear,
             )
+            command = kernel.bound(kernel.command, joint, image, record, plan, arm, gear, io)
             image_theta, image_omega = image[kernel.THETA], image[kernel.OMEGA]
             image_updates, image_heartbeat = image[kernel.UPDATES], image[kernel.HEARTBEAT]
             compiled.load()
@@ -606,6 +606,7 @@ class StreamLoop:
             IO_WRITTEN,
             MAX_ERROR,
             OK,
+            bound,
             exchange,
         )
         from drives.socketcand_client import MAX_PARTIAL
@@ -635,6 +636,10 @@ class StreamLoop:
         )
         plan, arm, gear, heads = compiled.plan, compiled.arm, compiled.gear, compiled.heads
         tx, spans, taken, io = compiled.tx, compiled.spans, compiled.taken, compiled.io
+        cycle = bound(
+            exchange, rx_array, routes, joint, image, record, plan, arm, gear, heads, tx, spans,
+            taken, io,
+        )  # fmt: skip
         rx_view = memoryview(rx)
         tx_view = tx.data
         sock = connection.sock
@@ -701,7 +706,7 @@ class StreamLoop:
             io[IO_AHEAD] = (k - previous) * period if cycles else 0.0
             io[IO_NOW] = now
             io[IO_LENGTH] = length
-            exchange(
+            cycle(
                 rx_array, routes, joint, image, record, plan, arm, gear, heads, tx, spans, taken, io
             )
             if as_text:
@@ -812,6 +817,7 @@ class StreamLoop:
             IO_WRITTEN,
             MAX_ERROR,
             OK,
+            bound,
             frames,
         )
 
@@ -841,6 +847,10 @@ class StreamLoop:
         table, hand_over = compiled.table, compiled.hand_over
         taken, payloads, io = compiled.frame_taken, compiled.payloads, compiled.io
         payload_bytes = compiled.payload_bytes  # payloads' memory
+        cycle = bound(
+            frames, ids, data, lengths, routes, joint, image, record, plan, arm, gear, taken,
+            payloads, io,
+        )  # fmt: skip
         sent_frames = compiled.frames_sent
         # each RPDO1's data, filled from the kernel's payloads: (data, first byte, end)
         rpdo1s = [
@@ -893,21 +903,10 @@ class StreamLoop:
             io[IO_AHEAD] = (k - previous) * period if cycles else 0.0
             io[IO_NOW] = now
             io[IO_LENGTH] = count
-            frames(
-                ids,
-                data,
-                lengths,
-                routes,
-                joint,
-                image,
-                record,
-                plan,
-                arm,
-                gear,
-                taken,
-                payloads,
-                io,
-            )
+            cycle(
+                ids, data, lengths, routes, joint, image, record, plan, arm, gear, taken,
+                payloads, io,
+            )  # fmt: skip
             network.received += int(io[IO_TAKEN])
             if tapped or io[IO_SPANS] or count < len(waiting):
                 try:

@@ -14,6 +14,7 @@ import struct
 from collections.abc import Iterator
 
 import can
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -268,3 +269,39 @@ def test_a_29_bit_frame_is_not_the_11_bit_frame_of_the_same_number(loop: Loop) -
     assert drive.feedback.updates == updates
     loop.network.dispatch(frame(drive.cyclic().tpdo1, data))
     assert drive.feedback.updates == updates + 1
+
+
+def test_a_bound_kernel_is_the_kernel_without_its_type_dispatch(loop: Loop) -> None:
+    """kernel.bound: the compiled code for the loop's own arrays computes what the
+    dispatcher does; for arrays it was not compiled for, it is the dispatcher."""
+    compiled = loop.compiled
+    waiting = tpdo1(loop, [11] * len(loop.drives), [-3] * len(loop.drives))
+    image = compiled.image.copy()
+    run_frames(loop, waiting, 2, 1)
+    by_dispatcher = (compiled.image.copy(), compiled.record.copy(), compiled.io.copy())
+    compiled.image[:] = image
+    arrays = (
+        compiled.frame_ids,
+        compiled.frame_data,
+        compiled.frame_lengths,
+        compiled.routes,
+        compiled.joint,
+        compiled.image,
+        compiled.record,
+        compiled.plan,
+        compiled.arm,
+        compiled.gear,
+        compiled.frame_taken,
+        compiled.payloads,
+        compiled.io,
+    )
+    bound = kernel.bound(kernel.frames, *arrays)
+    assert bound is not kernel.frames
+    compiled.table(waiting)
+    bound(*arrays)
+    for ours, theirs in zip(
+        (compiled.image, compiled.record, compiled.io), by_dispatcher, strict=True
+    ):
+        assert np.array_equal(ours, theirs, equal_nan=True)
+    floats = (compiled.frame_ids.astype(float), *arrays[1:])
+    assert kernel.bound(kernel.frames, *floats) is kernel.frames
