@@ -3,9 +3,10 @@
 One thread, absolute deadlines t0 + k T (no drift), no catch-up bursts: a cycle that starts
 more than a period late skips to the cycle the clock is in, and every skipped cycle counts
 as missed. Between deadlines the loop sleeps (:meth:`Network.idle`); what arrives meanwhile
-waits in the bus's queue, and each cycle starts by dispatching all of it in one
-:meth:`Network.poll`: one wake-up a cycle, however many frames came. Feedback decoding, the
-control law and the references all run in this thread without locks.
+waits in the bus's queue, and each cycle starts by taking all of it at once (one
+:meth:`Network.poll`, or, for a compiled whole cycle, one read of the socketcand stream or
+one :meth:`Network.take_waiting`): one wake-up a cycle, however many frames came. Feedback
+decoding, the control law and the references all run in this thread without locks.
 
 Each cycle:
 
