@@ -826,36 +826,30 @@ class CompiledCycle:
                 self.pull()
         return left
 
-    def warm(self) -> None:
-        """Compile (or load from numba's cache) before the first cycle, on copies."""
-        io = self.io.copy()
-        io[IO_LENGTH] = 0
-        image, record = self.image.copy(), self.record.copy()
-        arrays = (self.joint, image, record, self.plan, self.arm, self.gear)
+    def call(self) -> tuple[Callable[..., None], tuple[np.ndarray, ...]]:
+        """The kernel a cycle calls and the arrays it calls it on, ``io`` last:
+        :func:`exchange` on the socketcand text, :func:`frames` on the table of python-can
+        frames, or :func:`command` (the rules and the law only)."""
+        rules = (self.joint, self.image, self.record, self.plan, self.arm, self.gear)
         if self.text:
-            exchange(
-                self.rx_array,
-                self.routes,
-                *arrays,
-                self.heads,
-                self.tx.copy(),
-                self.spans.copy(),
-                self.taken.copy(),
-                io,
-            )
-        elif self.whole:
-            frames(
-                self.frame_ids,
-                self.frame_data,
-                self.frame_lengths,
-                self.routes,
-                *arrays,
-                self.frame_taken.copy(),
-                self.payloads.copy(),
-                io,
-            )
-        else:
-            command(*arrays, io)
+            return exchange, (
+                self.rx_array, self.routes, *rules, self.heads, self.tx, self.spans, self.taken,
+                self.io,
+            )  # fmt: skip
+        if self.whole:
+            return frames, (
+                self.frame_ids, self.frame_data, self.frame_lengths, self.routes, *rules,
+                self.frame_taken, self.payloads, self.io,
+            )  # fmt: skip
+        return command, (*rules, self.io)
+
+    def warm(self) -> None:
+        """Compile (or load from numba's cache) before the first cycle, on copies, with
+        nothing to read."""
+        kernel, arguments = self.call()
+        copies = [array.copy() for array in arguments]
+        copies[-1][IO_LENGTH] = 0
+        kernel(*copies)
 
     # --- taps (a recording): only when one listens; as the text read and written when every
     # tap takes it (Network.text_tapped), else as can.Message objects ----------------------

@@ -45,6 +45,8 @@ from manipulator.control import ComputedTorque, MotorReferences, ScalarDynamics
 from manipulator.error_bound import critical_damping, tracking_error_bound
 
 if TYPE_CHECKING:
+    import can
+
     from drives.cycle_kernel import CompiledCycle
     from drives.recorder import Recorder
     from manipulator.robot import Robot
@@ -302,10 +304,8 @@ class StreamLoop:
             self._stop_all(summary)
             return summary
         with realtime(self.robot.spec.stream.realtime_priority) as scheduling:
-            if compiled is not None and compiled.text:
+            if compiled is not None and compiled.whole:
                 cycles, cpu, guest = self._compiled_cycles(summary, lateness, compute, compiled)
-            elif compiled is not None and compiled.whole:
-                cycles, cpu, guest = self._frame_cycles(summary, lateness, compute, compiled)
             else:
                 cycles, cpu, guest = self._cycles(summary, lateness, compute, compiled)
             summary.cycles = cycles
@@ -356,15 +356,9 @@ class StreamLoop:
         if compiled is not None:
             from drives import cycle_kernel as kernel
 
-            io, record = compiled.io, compiled.record
-            joint, image, plan, arm, gear = (
-                compiled.joint,
-                compiled.image,
-                compiled.plan,
-                compiled.arm,
-                compiled.gear,
-            )
-            command = kernel.bound(kernel.command, joint, image, record, plan, arm, gear, io)
+            io, record, image = compiled.io, compiled.record, compiled.image
+            command_kernel, arguments = compiled.call()
+            command = kernel.bound(command_kernel, *arguments)
             image_theta, image_omega = image[kernel.THETA], image[kernel.OMEGA]
             image_updates, image_heartbeat = image[kernel.UPDATES], image[kernel.HEARTBEAT]
             compiled.load()
@@ -424,7 +418,7 @@ class StreamLoop:
                 io[kernel.IO_PREVIOUS] = previous
                 io[kernel.IO_AHEAD] = (k - previous) * period if cycles else 0.0
                 io[kernel.IO_NOW] = now
-                command(joint, image, record, plan, arm, gear, io)
+                command(*arguments)
                 reason = None
                 if stop_requested():
                     reason = "stop requested (Ctrl-C / SIGTERM)"
@@ -589,10 +583,12 @@ class StreamLoop:
         compute: np.ndarray,
         compiled: CompiledCycle,
     ) -> tuple[int, float, float]:
-        """:meth:`_cycles` with each cycle's work in one call of
-        :func:`drives.cycle_kernel.exchange` on the socket's read: the same deadlines, rules,
-        references and counts, and the frames the kernel leaves dispatched by the drives'
-        own decoders before anything is written."""
+        """:meth:`_cycles` with each cycle's work in one call of the whole cycle's kernel
+        (:meth:`CompiledCycle.call`): :func:`drives.cycle_kernel.exchange` on the read of
+        python-can's socketcand connection, or :func:`drives.cycle_kernel.frames` on the
+        python-can frames waiting on any other bus. The same deadlines, rules, references
+        and counts; the frames the kernel leaves dispatched to the drives' own decoders, and
+        their faults judged, before anything is sent."""
         from drives.cycle_kernel import (
             IO_AHEAD,
             IO_CONSUMED,
@@ -608,256 +604,55 @@ class StreamLoop:
             MAX_ERROR,
             OK,
             bound,
-            exchange,
         )
         from drives.socketcand_client import MAX_PARTIAL
 
         network = self.network
+        samples = len(self.plan_t)
+        period = self.period
+        clock = self.clock
+        network_clock = network.clock
+        idle = network.idle
+        stop_requested = self.stop_request.is_set
+        drives = self.drives.drives
+        recorder = self.recorder
+        plan_t = self.plan_t
+        tapped = network.tapped
+        record, io = compiled.record, compiled.io
+        kernel, arguments = compiled.call()
+        cycle = bound(kernel, *arguments)
+        text = compiled.text
         connection = network.connection
-        assert connection is not None
-        samples = len(self.plan_t)
-        period = self.period
-        clock = self.clock
-        network_clock = network.clock
-        stop_requested = self.stop_request.is_set
-        drives = self.drives.drives
-        recorder = self.recorder
-        plan_t = self.plan_t
-        tapped = network.tapped
-        # Every tap (a recording) takes the frames as the socketcand text they are: no
-        # Message objects made on the loop's thread.
-        as_text = network.text_tapped
-        # The kernel's arrays, and the socket read into and written from them directly.
-        rx, rx_array = compiled.rx, compiled.rx_array
-        routes, joint, image, record = (
-            compiled.routes,
-            compiled.joint,
-            compiled.image,
-            compiled.record,
-        )
-        plan, arm, gear, heads = compiled.plan, compiled.arm, compiled.gear, compiled.heads
-        tx, spans, taken, io = compiled.tx, compiled.spans, compiled.taken, compiled.io
-        cycle = bound(
-            exchange, rx_array, routes, joint, image, record, plan, arm, gear, heads, tx, spans,
-            taken, io,
-        )  # fmt: skip
-        rx_view = memoryview(rx)
-        tx_view = tx.data
-        sock = connection.sock
-        recv_into = sock.recv_into
-        sendall = sock.sendall
-        setsockopt = sock.setsockopt
-        quick_ack = connection.quick_ack_option
-        frames_per_write = len(drives) + 1
-        # What the Python cycles left: a started element, frames parsed and not handed out.
-        keep = len(connection.partial)
-        rx[:keep] = connection.partial.encode("ascii", "replace")
-        connection.partial = ""
-        if connection.waiting:
-            network.dispatch_text("")
-        compiled.load()
-        check_faults = True  # the drives' decoders may have set a fault: judge it
-        reason: str | None = None
-        tighten_timer_slack()
-        collecting = gc.isenabled()
-        gc.disable()
-        cpu_start = time.thread_time()
-        guest_start = self.guest_cpu()
-        thread_cpu = time.thread_time
-        t0 = clock() + period
-        k = 0
-        previous = 0
-        cycles = 0
-        wake_delay_max = -math.inf
-        now = clock()
-        last_start_cpu = thread_cpu()
-        while k < samples:
-            deadline = t0 + k * period
-            remaining = deadline - clock()
-            if remaining > 0:
-                time.sleep(remaining)
-            start = clock()
-            start_cpu = thread_cpu()
-            try:
-                got = recv_into(rx_view[keep:], 0, MSG_DONTWAIT)
-                if got == 0:
-                    raise ConnectionResetError("socketcand server closed the connection")
-                if quick_ack is not None:
-                    setsockopt(IPPROTO_TCP, quick_ack, 1)
-            except BlockingIOError:
-                got = 0
-            except OSError as exc:
-                self._fault(summary, k, str(network.bus_error("receive", exc)))
-                break
-            late = start - deadline
-            if late > wake_delay_max:
-                wake_delay_max = late
-            if late > period:
-                skipped = _skip(
-                    summary, late, period, remaining, start_cpu - last_start_cpu, samples - 1 - k
-                )
-                k += skipped
-                deadline += skipped * period
-                late = start - deadline
-            lateness[k] = late
-            now = network_clock()
-            length = keep + got
-            io[IO_K] = k
-            io[IO_PREVIOUS] = previous
-            io[IO_AHEAD] = (k - previous) * period if cycles else 0.0
-            io[IO_NOW] = now
-            io[IO_LENGTH] = length
-            cycle(
-                rx_array, routes, joint, image, record, plan, arm, gear, heads, tx, spans, taken, io
-            )
-            if as_text:
-                compiled.tap_received_text(network, taken, int(io[IO_TAKEN]))
-            elif tapped:
-                compiled.tap_received(network, taken, int(io[IO_TAKEN]))
-            network.received += int(io[IO_TAKEN])
-            if io[IO_SPANS]:  # what the kernel left: the drives' own decoders take it
-                try:
-                    compiled.hand_over_text(network, now)
-                except DriveError as exc:
-                    self._fault(summary, k, str(exc))
-                    break
-                check_faults = True
-            consumed = int(io[IO_CONSUMED])
-            keep = length - consumed
-            if keep > MAX_PARTIAL:  # an element that never closes: undecodable, dropped
-                connection.garbled += 1
+        keep = got = count = 0
+        waiting: list[can.Message] = []
+        if text:  # the socket read into the kernel's rx and written from its tx directly
+            assert connection is not None
+            # Every tap (a recording) takes the frames as the socketcand text they are: no
+            # Message objects made on the loop's thread.
+            as_text = network.text_tapped
+            rx, taken = compiled.rx, compiled.taken
+            rx_view = memoryview(rx)
+            tx_view = compiled.tx.data
+            sock = connection.sock
+            recv_into, sendall, setsockopt = sock.recv_into, sock.sendall, sock.setsockopt
+            quick_ack = connection.quick_ack_option
+            frames_per_write = len(drives) + 1
+            # What the Python cycles left: a started element, frames parsed, not handed out.
+            keep = len(connection.partial)
+            rx[:keep] = connection.partial.encode("ascii", "replace")
+            connection.partial = ""
+            if connection.waiting:
                 network.dispatch_text("")
-                keep = 0
-            elif keep:
-                rx[:keep] = rx[consumed:length]
-            # 2. the supervisor: a stop request first, then per drive in order a fault its
-            # decoders found or a rule the kernel judged, then the limits.
-            if stop_requested():
-                reason = "stop requested (Ctrl-C / SIGTERM)"
-            elif check_faults or io[IO_STATUS] != OK:
-                check_faults = False
-                reason = self._compiled_reason(compiled, now)
-            if reason is not None:
-                self._fault(summary, k, reason)
-                break
-            # 4. the frames
-            written = int(io[IO_WRITTEN])
-            try:
-                sendall(tx_view[:written])
-                if quick_ack is not None:
-                    setsockopt(IPPROTO_TCP, quick_ack, 1)
-            except OSError as exc:
-                self._fault(summary, k, str(network.bus_error("send", exc)))
-                break
-            network.sent += frames_per_write
-            if as_text:
-                compiled.tap_sent_text(network, written, clock())
-            elif tapped:
-                compiled.tap_sent(network, written, clock())
-            done = clock()
-            compute[k] = done - start
-            if done - deadline > period:
-                _late_command(
-                    summary,
-                    period,
-                    thread_cpu() - start_cpu,
-                    remaining,
-                    start_cpu - last_start_cpu,
-                    done - start,
-                    late,
-                )
-            elif io[IO_FEEDBACK_LATE] and cycles > 0:
-                summary.missed_deadlines += 1
-                summary.late_feedback += 1
-            cycles += 1
-            previous = k
-            last_start_cpu = start_cpu
-            if recorder is not None:
-                sent, torque, theta, omega, errors = record.tolist()
-                recorder.put(
-                    CycleRecord(
-                        k, plan_t[k], start, late, done - start, sent, torque, theta, omega, errors
-                    )
-                )
-            k += 1
-        cpu = time.thread_time() - cpu_start
-        guest = self.guest_cpu() - guest_start
-        compiled.store(now)
-        max_error = summary.max_error
-        for i in range(len(drives)):
-            max_error[i] = float(compiled.image[MAX_ERROR, i])
-        connection.partial = rx[:keep].decode("ascii", "replace")
-        if cycles:
-            summary.wake_delay_max = wake_delay_max
-        if collecting:
-            gc.enable()
-        return cycles, cpu, guest
-
-    def _frame_cycles(
-        self,
-        summary: StreamSummary,
-        lateness: np.ndarray,
-        compute: np.ndarray,
-        compiled: CompiledCycle,
-    ) -> tuple[int, float, float]:
-        """:meth:`_cycles` with each cycle's work in one call of
-        :func:`drives.cycle_kernel.frames` on the python-can frames waiting (any bus but
-        python-can's socketcand client, whose text :meth:`_compiled_cycles` reads): the same
-        deadlines, rules, references and counts; the frames the kernel leaves dispatched to
-        the drives' own decoders, and their faults judged, before anything is sent."""
-        from drives.cycle_kernel import (
-            IO_AHEAD,
-            IO_FEEDBACK_LATE,
-            IO_K,
-            IO_LENGTH,
-            IO_NOW,
-            IO_PREVIOUS,
-            IO_SPANS,
-            IO_STATUS,
-            IO_TAKEN,
-            IO_WRITTEN,
-            MAX_ERROR,
-            OK,
-            bound,
-            frames,
-        )
-
-        network = self.network
-        samples = len(self.plan_t)
-        period = self.period
-        clock = self.clock
-        network_clock = network.clock
-        stop_requested = self.stop_request.is_set
-        drives = self.drives.drives
-        recorder = self.recorder
-        plan_t = self.plan_t
-        tapped = network.tapped
-        take_waiting, send_frames, answer = (
-            network.take_waiting,
-            network.send_frames,
-            network.answer,
-        )
-        routes, joint, image, record = (
-            compiled.routes,
-            compiled.joint,
-            compiled.image,
-            compiled.record,
-        )
-        plan, arm, gear = compiled.plan, compiled.arm, compiled.gear
-        ids, data, lengths = compiled.frame_ids, compiled.frame_data, compiled.frame_lengths
-        table, hand_over = compiled.table, compiled.hand_over
-        taken, payloads, io = compiled.frame_taken, compiled.payloads, compiled.io
-        payload_bytes = compiled.payload_bytes  # payloads' memory
-        cycle = bound(
-            frames, ids, data, lengths, routes, joint, image, record, plan, arm, gear, taken,
-            payloads, io,
-        )  # fmt: skip
-        sent_frames = compiled.frames_sent
-        # each RPDO1's data, filled from the kernel's payloads: (data, first byte, end)
-        rpdo1s = [
-            (frame.data, 8 * i, 8 * i + len(frame.data))
-            for i, frame in enumerate(sent_frames[: len(drives)])
-        ]
+        else:  # python-can frames taken off the bus; the drives' own frames sent
+            take_waiting, send_frames = network.take_waiting, network.send_frames
+            table, hand_over = compiled.table, compiled.hand_over
+            payload_bytes = compiled.payload_bytes  # the memory of the kernel's payloads
+            sent_frames = compiled.frames_sent
+            # each RPDO1's data, filled from the kernel's payloads: (data, first byte, end)
+            rpdo1s = [
+                (frame.data, 8 * i, 8 * i + len(frame.data))
+                for i, frame in enumerate(sent_frames[: len(drives)])
+            ]
         compiled.load()
         check_faults = True  # the drives' decoders may have set a fault: judge it
         reason: str | None = None
@@ -878,14 +673,28 @@ class StreamLoop:
             deadline = t0 + k * period
             remaining = deadline - clock()
             if remaining > 0:
-                network.idle(remaining)
+                idle(remaining)
             start = clock()
             start_cpu = thread_cpu()
-            try:
-                waiting = take_waiting()
-            except DriveError as exc:
-                self._fault(summary, k, str(exc))
-                break
+            # 1. the read
+            if text:
+                try:
+                    got = recv_into(rx_view[keep:], 0, MSG_DONTWAIT)
+                    if got == 0:
+                        raise ConnectionResetError("socketcand server closed the connection")
+                    if quick_ack is not None:
+                        setsockopt(IPPROTO_TCP, quick_ack, 1)
+                except BlockingIOError:
+                    got = 0
+                except OSError as exc:
+                    self._fault(summary, k, str(network.bus_error("receive", exc)))
+                    break
+            else:
+                try:
+                    waiting = take_waiting()
+                except DriveError as exc:
+                    self._fault(summary, k, str(exc))
+                    break
             late = start - deadline
             if late > wake_delay_max:
                 wake_delay_max = late
@@ -898,24 +707,44 @@ class StreamLoop:
                 late = start - deadline
             lateness[k] = late
             now = network_clock()
-            count = table(waiting)
             io[IO_K] = k
             io[IO_PREVIOUS] = previous
             io[IO_AHEAD] = (k - previous) * period if cycles else 0.0
             io[IO_NOW] = now
-            io[IO_LENGTH] = count
-            cycle(
-                ids, data, lengths, routes, joint, image, record, plan, arm, gear, taken,
-                payloads, io,
-            )  # fmt: skip
+            io[IO_LENGTH] = keep + got if text else table(waiting)
+            cycle(*arguments)
             network.received += int(io[IO_TAKEN])
-            if tapped or io[IO_SPANS] or count < len(waiting):
-                try:
-                    if hand_over(network, waiting, count, now):
-                        check_faults = True
-                except DriveError as exc:
-                    self._fault(summary, k, str(exc))
-                    break
+            # what the kernel took, to the taps; what it left, to the drives' own decoders
+            if text:
+                if as_text:
+                    compiled.tap_received_text(network, taken, int(io[IO_TAKEN]))
+                elif tapped:
+                    compiled.tap_received(network, taken, int(io[IO_TAKEN]))
+                if io[IO_SPANS]:
+                    try:
+                        compiled.hand_over_text(network, now)
+                    except DriveError as exc:
+                        self._fault(summary, k, str(exc))
+                        break
+                    check_faults = True
+                length = keep + got
+                consumed = int(io[IO_CONSUMED])
+                keep = length - consumed
+                if keep > MAX_PARTIAL:  # an element that never closes: undecodable, dropped
+                    connection.garbled += 1  # type: ignore[union-attr]
+                    network.dispatch_text("")
+                    keep = 0
+                elif keep:
+                    rx[:keep] = rx[consumed:length]
+            else:
+                count = int(io[IO_LENGTH])
+                if tapped or io[IO_SPANS] or count < len(waiting):
+                    try:
+                        if hand_over(network, waiting, count, now):
+                            check_faults = True
+                    except DriveError as exc:
+                        self._fault(summary, k, str(exc))
+                        break
             # 2. the supervisor: a stop request first, then per drive in order a fault its
             # decoders found or a rule the kernel judged, then the limits.
             if stop_requested():
@@ -927,7 +756,21 @@ class StreamLoop:
                 self._fault(summary, k, reason)
                 break
             # 4. the frames (none where a rule the kernel judged held nothing against them)
-            if io[IO_WRITTEN]:
+            if text:
+                written = int(io[IO_WRITTEN])
+                try:
+                    sendall(tx_view[:written])
+                    if quick_ack is not None:
+                        setsockopt(IPPROTO_TCP, quick_ack, 1)
+                except OSError as exc:
+                    self._fault(summary, k, str(network.bus_error("send", exc)))
+                    break
+                network.sent += frames_per_write
+                if as_text:
+                    compiled.tap_sent_text(network, written, clock())
+                elif tapped:
+                    compiled.tap_sent(network, written, clock())
+            elif io[IO_WRITTEN]:
                 for frame, first, end in rpdo1s:
                     frame[:] = payload_bytes[first:end]
                 try:
@@ -961,17 +804,16 @@ class StreamLoop:
                     )
                 )
             k += 1
-            try:
-                answer()  # inline simulated drives answer now; the replies wait for the read
-            except DriveError as exc:
-                self._fault(summary, k, str(exc))
-                break
+            if not text:
+                network.answer()  # inline simulated drives answer; the replies wait
         cpu = time.thread_time() - cpu_start
         guest = self.guest_cpu() - guest_start
         compiled.store(now)
         max_error = summary.max_error
         for i in range(len(drives)):
             max_error[i] = float(compiled.image[MAX_ERROR, i])
+        if text:
+            connection.partial = rx[:keep].decode("ascii", "replace")  # type: ignore[union-attr]
         if cycles:
             summary.wake_delay_max = wake_delay_max
         if collecting:

@@ -121,21 +121,9 @@ def run_kernel(made: Loop, text: str, k: int = 1, previous: int = 0, ahead: floa
     io[kernel.IO_K], io[kernel.IO_PREVIOUS], io[kernel.IO_AHEAD] = k, previous, ahead
     io[kernel.IO_NOW] = made.network.clock()
     io[kernel.IO_LENGTH] = len(raw)
-    kernel.exchange(
-        compiled.rx_array,
-        compiled.routes,
-        compiled.joint,
-        compiled.image,
-        compiled.record,
-        compiled.plan,
-        compiled.arm,
-        compiled.gear,
-        compiled.heads,
-        compiled.tx,
-        compiled.spans,
-        compiled.taken,
-        io,
-    )
+    exchange, arguments = compiled.call()
+    assert exchange is kernel.exchange
+    exchange(*arguments)
 
 
 def tpdo1(made: Loop, counts: list[int], units: list[int]) -> str:
@@ -148,6 +136,27 @@ def tpdo1(made: Loop, counts: list[int], units: list[int]) -> str:
 int32 = st.integers(-(2**31), 2**31 - 1)
 
 
+def drawn_feedback(data: st.DataObject, n: int) -> tuple[list[int], list[int], list[int]]:
+    """Any TPDO1 position counts and velocity units, and TPDO2 torque per mille, of n drives."""
+    counts = data.draw(st.lists(int32, min_size=n, max_size=n))
+    units = data.draw(st.lists(int32, min_size=n, max_size=n))
+    per_mille = data.draw(st.lists(st.integers(-(2**15), 2**15 - 1), min_size=n, max_size=n))
+    return counts, units, per_mille
+
+
+def assert_image_is_the_decoders(made: Loop, heartbeats_before: list[float]) -> None:
+    """The kernel's image is what the drives' own decoders made of the same frames, and each
+    drive's heartbeat is stamped with the kernel's clock."""
+    io, image = made.compiled.io, made.compiled.image
+    for i, drive in enumerate(made.drives):
+        feedback = drive.feedback
+        assert image[kernel.THETA, i] == feedback.position
+        assert image[kernel.OMEGA, i] == feedback.velocity
+        assert image[kernel.TORQUE_ACTUAL, i] == feedback.torque
+        assert image[kernel.UPDATES, i] == feedback.updates
+        assert heartbeats_before[i] < image[kernel.HEARTBEAT, i] == io[kernel.IO_NOW]
+
+
 @settings(
     max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
@@ -156,26 +165,19 @@ def test_the_kernel_decodes_feedback_as_the_drives_own_decoders(
     loop: Loop, data: st.DataObject
 ) -> None:
     n = len(loop.drives)
-    counts = data.draw(st.lists(int32, min_size=n, max_size=n))
-    units = data.draw(st.lists(int32, min_size=n, max_size=n))
-    per_mille = data.draw(st.lists(st.integers(-(2**15), 2**15 - 1), min_size=n, max_size=n))
+    counts, units, per_mille = drawn_feedback(data, n)
     text = tpdo1(loop, counts, units) + "".join(
         element(drive.cyclic().tpdo2, struct.pack("<Hh", OPERATION_ENABLED, torque))
         + element(drive.cyclic().heartbeat, b"\x05", padded=False)
         for drive, torque in zip(loop.drives, per_mille, strict=True)
     )
     run_kernel(loop, text)
-    io, image = loop.compiled.io, loop.compiled.image
+    io = loop.compiled.io
     assert io[kernel.IO_SPANS] == 0 and io[kernel.IO_TAKEN] == 3 * n
     assert io[kernel.IO_CONSUMED] == len(text)
     before = [d.feedback.heartbeat for d in loop.drives]
     loop.network.dispatch_text(text)  # the same frames through the Python decoders
-    for i, drive in enumerate(loop.drives):
-        feedback = drive.feedback
-        assert image[kernel.THETA, i] == feedback.position
-        assert image[kernel.OMEGA, i] == feedback.velocity
-        assert image[kernel.TORQUE_ACTUAL, i] == feedback.torque
-        assert image[kernel.HEARTBEAT, i] == io[kernel.IO_NOW] > before[i]
+    assert_image_is_the_decoders(loop, before)
 
 
 @pytest.mark.parametrize("mode", ["closed", "open"])

@@ -21,7 +21,14 @@ from hypothesis import strategies as st
 
 from drives import cycle_kernel as kernel
 from drives.drive import Direction
-from tests.test_cycle_kernel import CIA402_CONFIGS, OPERATION_ENABLED, Loop, enabled_loop
+from tests.test_cycle_kernel import (
+    CIA402_CONFIGS,
+    OPERATION_ENABLED,
+    Loop,
+    assert_image_is_the_decoders,
+    drawn_feedback,
+    enabled_loop,
+)
 
 _channels = itertools.count()
 
@@ -61,21 +68,9 @@ def run_frames(
     io[kernel.IO_K], io[kernel.IO_PREVIOUS], io[kernel.IO_AHEAD] = k, previous, ahead
     io[kernel.IO_NOW] = made.network.clock()
     io[kernel.IO_LENGTH] = count
-    kernel.frames(
-        compiled.frame_ids,
-        compiled.frame_data,
-        compiled.frame_lengths,
-        compiled.routes,
-        compiled.joint,
-        compiled.image,
-        compiled.record,
-        compiled.plan,
-        compiled.arm,
-        compiled.gear,
-        compiled.frame_taken,
-        compiled.payloads,
-        io,
-    )
+    frames, arguments = compiled.call()
+    assert frames is kernel.frames
+    frames(*arguments)
     return count
 
 
@@ -86,9 +81,6 @@ def tpdo1(made: Loop, counts: list[int], units: list[int]) -> list[can.Message]:
     ]
 
 
-int32 = st.integers(-(2**31), 2**31 - 1)
-
-
 @settings(
     max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
@@ -97,9 +89,7 @@ def test_the_kernel_decodes_feedback_as_the_drives_own_decoders(
     loop: Loop, data: st.DataObject
 ) -> None:
     n = len(loop.drives)
-    counts = data.draw(st.lists(int32, min_size=n, max_size=n))
-    units = data.draw(st.lists(int32, min_size=n, max_size=n))
-    per_mille = data.draw(st.lists(st.integers(-(2**15), 2**15 - 1), min_size=n, max_size=n))
+    counts, units, per_mille = drawn_feedback(data, n)
     waiting = tpdo1(loop, counts, units) + [
         message
         for drive, torque in zip(loop.drives, per_mille, strict=True)
@@ -109,19 +99,13 @@ def test_the_kernel_decodes_feedback_as_the_drives_own_decoders(
         )
     ]
     assert run_frames(loop, waiting) == 3 * n
-    io, image = loop.compiled.io, loop.compiled.image
+    io = loop.compiled.io
     assert io[kernel.IO_SPANS] == 0 and io[kernel.IO_TAKEN] == 3 * n
     assert loop.compiled.frame_taken[: 3 * n].tolist() == [1] * (3 * n)
     before = [d.feedback.heartbeat for d in loop.drives]
     for message in waiting:  # the same frames through the Python decoders
         loop.network.dispatch(message)
-    for i, drive in enumerate(loop.drives):
-        feedback = drive.feedback
-        assert image[kernel.THETA, i] == feedback.position
-        assert image[kernel.OMEGA, i] == feedback.velocity
-        assert image[kernel.TORQUE_ACTUAL, i] == feedback.torque
-        assert image[kernel.UPDATES, i] == feedback.updates
-        assert before[i] < image[kernel.HEARTBEAT, i] == io[kernel.IO_NOW]
+    assert_image_is_the_decoders(loop, before)
 
 
 @pytest.mark.parametrize("mode", ["closed", "open"])
@@ -280,21 +264,7 @@ def test_a_bound_kernel_is_the_kernel_without_its_type_dispatch(loop: Loop) -> N
     run_frames(loop, waiting, 2, 1)
     by_dispatcher = (compiled.image.copy(), compiled.record.copy(), compiled.io.copy())
     compiled.image[:] = image
-    arrays = (
-        compiled.frame_ids,
-        compiled.frame_data,
-        compiled.frame_lengths,
-        compiled.routes,
-        compiled.joint,
-        compiled.image,
-        compiled.record,
-        compiled.plan,
-        compiled.arm,
-        compiled.gear,
-        compiled.frame_taken,
-        compiled.payloads,
-        compiled.io,
-    )
+    _, arrays = compiled.call()
     bound = kernel.bound(kernel.frames, *arrays)
     assert bound is not kernel.frames
     compiled.table(waiting)
