@@ -140,7 +140,9 @@ class Network:
         self.sent += 1
 
     def send_frames(self, messages: Sequence[can.Message]) -> None:
-        """:meth:`send` of each frame in order, in one call (a compiled cycle's frames)."""
+        """:meth:`send` of each frame in order, in one call: a compiled cycle's frames, every
+        cycle (:meth:`send`'s steps written out, not called per frame, off a batch: each call
+        is paid cold after the loop's sleep)."""
         if self._write_raw is not None or self._batch is not None:
             with self.batch():
                 for message in messages:
