@@ -808,13 +808,16 @@ def assert_recorded_as_on_the_bus(
 
     # Sent: every frame, in order, start-up and stop included.
     assert seen(False) == on_the_bus[Direction.RX]
-    # Received: only what the drives sent (the last answers may come after the loop's end),
-    # every cycle's TPDO1 of each drive among them.
+    # Received: only what the drives sent (the last answers may come after the loop's end).
+    # Among them a TPDO1 of each drive for every cycle that found fresh feedback: a cycle
+    # that did not is a missed one, and the answer it waited for is read (and recorded) by a
+    # later cycle, unless the loop ended first. So no fewer than the cycles not missed.
     recorded, sent = Counter(seen(True)), Counter(on_the_bus[Direction.TX])
     assert recorded and recorded <= sent, recorded - sent
+    fresh = summary.cycles - summary.missed_deadlines
     for joint in bot.joints:
         tpdo1 = tpdo_id(1, joint.drive.node_id)
-        assert sum(n for (can_id, _), n in recorded.items() if can_id == tpdo1) >= summary.cycles
+        assert sum(n for (can_id, _), n in recorded.items() if can_id == tpdo1) >= fresh
 
 
 def test_a_cycle_record_goes_to_the_csv(tmp_path: Path) -> None:
