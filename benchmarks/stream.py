@@ -153,16 +153,15 @@ def relay_floor(bus: Any, seconds: float, rate: float = 1000.0) -> dict[str, flo
     """The relay cycle's system calls alone: what any loop through the relay pays here. A
     Python loop that sleeps to each deadline, reads its thread's CPU clock, takes what is
     waiting on the socket in one read, and writes two RPDO1s and a SYNC in one write (the
-    frames of armdrive's cycle, pre-formatted), with tcp_tune's quick-ACK re-arm after the
-    read and the write: armdrive's relay cycle without its Python work. The drives (NMT
-    started again, after the run before this one stopped them) answer each SYNC with their
-    TPDO1s. Returns CPU per cycle and the bytes read a cycle."""
+    frames of armdrive's cycle, pre-formatted), as armdrive's relay cycle makes them (no
+    quick-ACK re-arms: drives.socketcand_client says why): that cycle without its Python
+    work. The drives (NMT started again, after the run before this one stopped them)
+    answer each SYNC with their TPDO1s. Returns CPU per cycle and the bytes read a cycle."""
     import socket
 
     from drives.timing import realtime, tighten_timer_slack
 
     sock = _started_socket(bus)
-    quick_ack = socket.TCP_QUICKACK
     # example_3a's RPDO1s (controlword + torque, controlword + velocity; the controlword
     # 0, disable voltage: the drives stay disabled) and SYNC
     cycle_frames = b"< send 201 4 00 00 00 00 >< send 202 6 00 00 00 00 00 00 >< send 080 0  >"
@@ -182,9 +181,7 @@ def relay_floor(bus: Any, seconds: float, rate: float = 1000.0) -> dict[str, flo
                 read += len(sock.recv(65536, socket.MSG_DONTWAIT))
             except BlockingIOError:
                 pass
-            sock.setsockopt(socket.IPPROTO_TCP, quick_ack, 1)
             sock.sendall(cycle_frames)
-            sock.setsockopt(socket.IPPROTO_TCP, quick_ack, 1)
         cpu = time.thread_time() - cpu
     return {"cpu_loop": cpu / cycles, "bytes_read": read / cycles}
 
@@ -220,7 +217,6 @@ def relay_essentials(bus: Any, robot: Robot, seconds: float, rate: float = 1000.
     from manipulator.trajectory import plan
 
     sock = _started_socket(bus)
-    quick_ack = socket.TCP_QUICKACK
     trajectory = plan(robot)
     spec = robot.spec
     kp = list(spec.control.kp)
@@ -294,7 +290,6 @@ def relay_essentials(bus: Any, robot: Robot, seconds: float, rate: float = 1000.
                 chunk = sock.recv(65536, socket.MSG_DONTWAIT)
             except BlockingIOError:
                 chunk = b""
-            sock.setsockopt(socket.IPPROTO_TCP, quick_ack, 1)
             words = chunk.decode("ascii", "replace").split()
             for w in range(2, len(words) - 2, 5):
                 ident = words[w]
@@ -342,7 +337,6 @@ def relay_essentials(bus: Any, robot: Robot, seconds: float, rate: float = 1000.
                     data = packs[i](0, max(-32768, min(32767, round(value * reference_scale[i]))))
                 text += f"{heads[i]}{data.hex(' ')} >"
             sock.sendall(f"{text}< send 080 0  >".encode("ascii"))
-            sock.setsockopt(socket.IPPROTO_TCP, quick_ack, 1)
         cpu = time.thread_time() - cpu
     if not all(updates):
         raise RuntimeError(f"the flat loop got no feedback from some drive: {updates}")
@@ -518,7 +512,7 @@ class Relay:
 
     def bus(self) -> Any:
         """The relay's bus as `armdrive stream` opens it from the same options (armdrive's
-        defaults included: ``tcp_tune``, TCP_NODELAY and quick ACKs)."""
+        defaults included: ``tcp_tune``, TCP_NODELAY)."""
         from drives.bus import BusOptions, open_bus, resolve_bus_options
 
         return open_bus(
@@ -732,7 +726,7 @@ def main() -> None:
                 print(
                     "    the relay cycle's system calls alone (sleep, CPU clock, one read of "
                     f"{calls['bytes_read']:.0f} bytes a cycle, one write of the cycle's three "
-                    f"frames, two quick-ACK re-arms): {calls['cpu_loop'] * 1e6:.0f} us of CPU "
+                    f"frames): {calls['cpu_loop'] * 1e6:.0f} us of CPU "
                     f"a cycle; armdrive's own work on top: "
                     f"{(rows[label]['cpu_loop'] - calls['cpu_loop']) * 1e6:.0f} us"
                 )

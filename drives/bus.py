@@ -79,7 +79,8 @@ DEFAULT_BITRATE: int = BusSpec.model_fields["bitrate"].default
 # Defaults for the buses armdrive itself provides, below every other source.
 _INTERFACE_DEFAULTS: Mapping[str, Mapping[str, Any]] = {
     "virtual": {"channel": DEFAULT_CHANNEL},
-    # tcp_tune: TCP_NODELAY and quick ACKs on the client socket, for the 1 kHz loop.
+    # tcp_tune: TCP_NODELAY on the client socket, for the 1 kHz loop (and quick ACKs in
+    # python-can's own reads and writes; the loop's, drives.socketcand_client, re-arm none).
     "socketcand": {
         "channel": DEFAULT_CHANNEL,
         "host": DEFAULT_HOST,

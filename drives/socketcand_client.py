@@ -18,6 +18,13 @@ digits for an 11-bit frame, eight for a 29-bit one; DATA hex, contiguous or spac
 frame, counted by the network; so is a run of bytes that never closes its element. A
 closed connection is a bus error, where the client would report no frame forever.
 
+TCP_NODELAY, which the client's ``tcp_tune`` sets on connecting, stays on; its other half,
+a TCP_QUICKACK re-armed after every read and write, is not done here. A cycle's write
+follows its read within the period and carries the ACK of what was read; a re-arm after
+the read sends a bare ACK some tens of microseconds earlier, a segment through the
+loopback in the loop's own system call (about 10 us of the loop's CPU a cycle on this
+kind of host, measured), and the one after the write acknowledges nothing.
+
 When the client's private attributes are not where this python-can keeps them, there is
 no fast path and :class:`Network` uses the client's ``recv`` and ``send`` as they are.
 """
@@ -36,7 +43,6 @@ from drives.inprocess import unchecked_message
 # Longest run without a closing '>' kept for the next read: an element is under 60 bytes.
 MAX_PARTIAL = 256
 _READ_SIZE = 65536  # bytes a read takes at most: over a thousand frames
-_QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 
 
 class SocketcandConnection:
@@ -49,13 +55,6 @@ class SocketcandConnection:
         self.waiting = waiting  # parsed frames not yet handed out (the client's own deque)
         self.partial = ""  # the start of an element the last read ended inside
         self.garbled = 0  # undecodable elements seen; the network counts them
-        # The client's tcp_tune: quick ACKs re-armed after every read and write, as it does
-        # (Linux clears TCP_QUICKACK once it has acted on it).
-        self.quick_ack = _QUICKACK is not None and bool(
-            getattr(bus, "_SocketCanDaemonBus__tcp_tune", False)
-        )
-        # The option to set for it after each read and write, or None: no re-arms.
-        self.quick_ack_option = _QUICKACK if self.quick_ack else None
 
     @classmethod
     def of(cls, bus: can.BusABC) -> SocketcandConnection | None:
@@ -79,8 +78,6 @@ class SocketcandConnection:
     def write(self, text: str) -> None:
         """Write ``< send >`` elements (as :func:`drives.drive._socketcand_send` makes)."""
         self.sock.sendall(text.encode("ascii"))
-        if self.quick_ack:
-            self._rearm_quick_ack()
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """The next frame: one already parsed, else whatever arrives within ``timeout`` s
@@ -109,15 +106,9 @@ class SocketcandConnection:
                 raise can.CanOperationError(f"socketcand connection: {exc}") from exc
             if not chunk:
                 raise can.CanOperationError("socketcand server closed the connection")
-            if self.quick_ack:
-                self._rearm_quick_ack()
             self.parse(self.partial + chunk.decode("ascii", "replace"))
             if len(chunk) < _READ_SIZE:  # the buffer is empty: what comes now is next poll's
                 return
-
-    def _rearm_quick_ack(self) -> None:
-        assert _QUICKACK is not None
-        self.sock.setsockopt(socket.IPPROTO_TCP, _QUICKACK, 1)
 
     def parse(self, text: str) -> None:
         """Every complete element of ``text`` into :attr:`waiting`; keeps the incomplete

@@ -34,7 +34,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from socket import IPPROTO_TCP, MSG_DONTWAIT
+from socket import MSG_DONTWAIT
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -634,8 +634,7 @@ class StreamLoop:
             rx_view = memoryview(rx)
             tx_view = compiled.tx.data
             sock = connection.sock
-            recv_into, sendall, setsockopt = sock.recv_into, sock.sendall, sock.setsockopt
-            quick_ack = connection.quick_ack_option
+            recv_into, sendall = sock.recv_into, sock.sendall
             frames_per_write = len(drives) + 1
             # What the Python cycles left: a started element, frames parsed, not handed out.
             keep = len(connection.partial)
@@ -682,8 +681,6 @@ class StreamLoop:
                     got = recv_into(rx_view[keep:], 0, MSG_DONTWAIT)
                     if got == 0:
                         raise ConnectionResetError("socketcand server closed the connection")
-                    if quick_ack is not None:
-                        setsockopt(IPPROTO_TCP, quick_ack, 1)
                 except BlockingIOError:
                     got = 0
                 except OSError as exc:
@@ -760,8 +757,6 @@ class StreamLoop:
                 written = int(io[IO_WRITTEN])
                 try:
                     sendall(tx_view[:written])
-                    if quick_ack is not None:
-                        setsockopt(IPPROTO_TCP, quick_ack, 1)
                 except OSError as exc:
                     self._fault(summary, k, str(network.bus_error("send", exc)))
                     break

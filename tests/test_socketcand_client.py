@@ -291,27 +291,6 @@ def relay_bus() -> Iterator[can.BusABC]:
         bus.shutdown()
 
 
-@pytest.mark.skipif(not hasattr(socket, "TCP_QUICKACK"), reason="TCP_QUICKACK is Linux only")
-def test_tcp_tune_rearms_quick_acks_after_every_read_and_write_as_the_client_does() -> None:
-    server = socket.create_server(("127.0.0.1", 0))
-    ours = socket.create_connection(server.getsockname())
-    theirs, _ = server.accept()
-    tuned = SimpleNamespace(channel="ch", _SocketCanDaemonBus__tcp_tune=True)
-    connection = SocketcandConnection(tuned, ours, deque())
-    plain = SocketcandConnection(SimpleNamespace(channel="ch"), ours, deque())
-    try:
-        assert connection.quick_ack and not plain.quick_ack
-        connection.write("< send 181 0 >")
-        assert ours.getsockopt(socket.IPPROTO_TCP, socket.TCP_QUICKACK) == 1
-        ours.setsockopt(socket.IPPROTO_TCP, socket.TCP_QUICKACK, 0)
-        theirs.sendall(element(0x181, b"", False))
-        assert connection.recv(timeout=1.0) is not None
-        assert ours.getsockopt(socket.IPPROTO_TCP, socket.TCP_QUICKACK) == 1
-    finally:
-        for s in (ours, theirs, server):
-            s.close()
-
-
 def test_a_send_element_reads_back_as_the_frame_it_sends() -> None:
     # python-can's client writes a byte as one or two hex digits; an 8-digit id is extended
     message = sent_frame_of(["send", "201", "3", "1", "1f", "00"], 12.5)
