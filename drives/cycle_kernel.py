@@ -32,7 +32,11 @@ table, and fills RPDO1 data where 4. writes text):
    references (eqs 5.16-5.17), clamped to each drive's limit as :meth:`Drive.command`
    counts it, saturated to the drive's integer range as the CiA 402 drive sends it;
 4. the write: each RPDO1 and the SYNC as ``< send >`` elements, in the order and the
-   spelling :meth:`Network.send` batches them.
+   spelling :meth:`Network.send` batches them;
+
+and on the way the cycle's record goes into the next row of a ring the recorder's thread
+takes its records from (:class:`drives.stream.RingRecords`): no record object made on the
+loop's thread.
 
 The loop reads the socket into ``rx``, calls :func:`exchange` once, dispatches the spans,
 and writes ``tx`` (or takes the frames, calls :func:`frames`, dispatches those it left, and
@@ -102,6 +106,12 @@ IMAGE = 14
 SENT, JOINT_TORQUE, POSITION, VELOCITY_MEASURED, ERROR = range(5)
 RECORD = 5
 
+# Columns of the ring ``ring`` (rows, RING_RECORD + RECORD n) a whole cycle keeps its
+# records in, a row a cycle (drives.stream.RingRecords takes them to the recorder): the
+# cycle's k and start, then the record's rows one after the other.
+RING_K, RING_START, RING_RECORD = range(3)
+RING = 4096  # rows: the recorder's thread takes them every few milliseconds
+
 # Rows of the plan ``plan`` (PLAN, samples, n).
 Q, QD, QDD, HELD_TAU, HELD_QD, HELD_QDD, STEP_SPEED = range(7)
 PLAN = 7
@@ -110,8 +120,8 @@ PLAN = 7
 IO_K, IO_PREVIOUS, IO_AHEAD, IO_NOW, IO_CLOSED, IO_TIMEOUT_CYCLES = range(6)
 IO_SMOOTHING, IO_LENGTH, IO_SYNC_LENGTH = range(6, 9)
 IO_CONSUMED, IO_SPANS, IO_TAKEN, IO_STATUS, IO_STATUS_JOINT = range(9, 14)
-IO_FEEDBACK_LATE, IO_WRITTEN = range(14, 16)
-IO = 16
+IO_FEEDBACK_LATE, IO_WRITTEN, IO_START, IO_ROWS = range(14, 18)
+IO = 18
 
 # IO_STATUS: what the image says of the cycle.
 OK, HEARTBEAT_LOST, FEEDBACK_MISSING, OUT_OF_BOUNDS, NOT_A_NUMBER = range(5)
@@ -480,11 +490,26 @@ def _command(joint, image, record, plan, arm, gear, io) -> None:
             return
 
 
+@inline
+def _keep(ring, record, io) -> None:
+    """The cycle's record into the ring's next row, row io[IO_ROWS] (wrapping): its k and
+    its start (io[IO_START]) first."""
+    rows = int(io[IO_ROWS])
+    row = ring[rows % ring.shape[0]]
+    row[RING_K] = io[IO_K]
+    row[RING_START] = io[IO_START]
+    n = record.shape[1]
+    for field in range(RECORD):
+        for i in range(n):
+            row[RING_RECORD + field * n + i] = record[field, i]
+    io[IO_ROWS] = rows + 1
+
+
 @jit
-def exchange(rx, routes, joint, image, record, plan, arm, gear, heads, tx, spans, taken, io):
+def exchange(rx, routes, joint, image, record, plan, arm, gear, heads, tx, spans, taken, ring, io):
     """The whole relay cycle (module docstring) on the read rx[:io[IO_LENGTH]]; its results
-    in ``io``, ``image``, ``record``, ``spans``, ``taken`` and tx[:io[IO_WRITTEN]] (0:
-    nothing to write, the cycle stops)."""
+    in ``io``, ``image``, ``record`` (and the ring's next row), ``spans``, ``taken`` and
+    tx[:io[IO_WRITTEN]] (0: nothing to write, the cycle stops)."""
     consumed, count, kept = _read(
         rx, int(io[IO_LENGTH]), routes, joint, image, io[IO_NOW], spans, taken
     )
@@ -493,6 +518,7 @@ def exchange(rx, routes, joint, image, record, plan, arm, gear, heads, tx, spans
     io[IO_TAKEN] = kept
     io[IO_WRITTEN] = 0
     _command(joint, image, record, plan, arm, gear, io)
+    _keep(ring, record, io)
     if io[IO_STATUS] == OK:
         io[IO_WRITTEN] = _write(joint, image, heads, tx, int(io[IO_SYNC_LENGTH]))
 
@@ -519,18 +545,22 @@ def _take_frames(ids, data, lengths, count, routes, joint, image, now, taken) ->
 
 
 @jit
-def frames(ids, data, lengths, routes, joint, image, record, plan, arm, gear, taken, payloads, io):
+def frames(
+    ids, data, lengths, routes, joint, image, record, plan, arm, gear, taken, payloads, ring, io
+):
     """The whole cycle on python-can frames (module docstring): the first io[IO_LENGTH] of
     the received table (:func:`_take_frames`) taken, then the rules, the law and the
-    references; each drive's RPDO1 data at payloads[8 i:] (io[IO_WRITTEN]: the number of
-    RPDO1s, 0: nothing to send, the cycle stops). io[IO_SPANS]: the frames left to the
-    drives' decoders, io[IO_TAKEN]: those taken."""
+    references (the record also in the ring's next row); each drive's RPDO1 data at
+    payloads[8 i:] (io[IO_WRITTEN]: the number of RPDO1s, 0: nothing to send, the cycle
+    stops). io[IO_SPANS]: the frames left to the drives' decoders, io[IO_TAKEN]: those
+    taken."""
     count = int(io[IO_LENGTH])
     left = _take_frames(ids, data, lengths, count, routes, joint, image, io[IO_NOW], taken)
     io[IO_SPANS] = left
     io[IO_TAKEN] = count - left
     io[IO_WRITTEN] = 0
     _command(joint, image, record, plan, arm, gear, io)
+    _keep(ring, record, io)
     if io[IO_STATUS] == OK:
         n = joint.shape[1]
         for i in range(n):
@@ -588,11 +618,12 @@ def precompile(joints: int = 2) -> None:
     routes = np.full(0x800, NO_ROUTE, dtype=np.int64)
     heads = np.zeros((joints + 1, HEAD), dtype=np.uint8)
     spans = np.zeros((SPANS, 2), dtype=np.int64)
+    ring = np.zeros((1, RING_RECORD + RECORD * joints))
     exchange(rx, routes, joint, image, record, plan, arm, gear, heads,
-             np.zeros(TX, dtype=np.uint8), spans, spans.copy(), io)  # fmt: skip
+             np.zeros(TX, dtype=np.uint8), spans, spans.copy(), ring, io)  # fmt: skip
     table = np.zeros(SPANS, dtype=np.int64)
     frames(table, np.zeros(8 * SPANS, dtype=np.uint8), table, routes, joint, image, record,
-           plan, arm, gear, table, np.zeros(8 * joints, dtype=np.uint8), io)  # fmt: skip
+           plan, arm, gear, table, np.zeros(8 * joints, dtype=np.uint8), ring, io)  # fmt: skip
     command(joint, image, record, plan, arm, gear, io)
 
 
@@ -658,6 +689,7 @@ class CompiledCycle:
         )
         self.image = np.zeros((IMAGE, n))
         self.record = np.zeros((RECORD, n))
+        self.ring = np.zeros((RING, RING_RECORD + RECORD * n))  # the whole cycle's records
         self.io = np.zeros(IO)
         self.io[IO_CLOSED] = loop.mode == "closed"
         self.io[IO_TIMEOUT_CYCLES] = loop.robot.spec.stream.feedback_timeout_cycles
@@ -834,12 +866,12 @@ class CompiledCycle:
         if self.text:
             return exchange, (
                 self.rx_array, self.routes, *rules, self.heads, self.tx, self.spans, self.taken,
-                self.io,
+                self.ring, self.io,
             )  # fmt: skip
         if self.whole:
             return frames, (
                 self.frame_ids, self.frame_data, self.frame_lengths, self.routes, *rules,
-                self.frame_taken, self.payloads, self.io,
+                self.frame_taken, self.payloads, self.ring, self.io,
             )  # fmt: skip
         return command, (*rules, self.io)
 

@@ -11,6 +11,7 @@ import collections
 import csv
 import math
 import threading
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO, Any, Protocol
@@ -83,14 +84,25 @@ class CsvSink:
         self._file.close()
 
 
+class RecordSource(Protocol):
+    """Records the recorder's thread takes itself (:meth:`Recorder.follow`): a compiled
+    loop's ring of them."""
+
+    def take(self) -> Sequence[Any]: ...
+
+    @property
+    def dropped(self) -> int: ...
+
+
 class Recorder:
     """A thread that drains a bounded buffer into a sink; ``put`` is the loop's side.
 
     The buffer is a deque the loop appends to and the thread pops from (both atomic under
     the GIL): no lock or condition on the loop's path, which costs it well under a
-    microsecond a record where a ``queue.Queue`` costs some 20. The thread wakes every
-    ``poll`` s, with ``period`` (the loop's) just after a cycle's frames are out
-    (:func:`idle_pause`).
+    microsecond a record where a ``queue.Queue`` costs some 20. A loop that keeps its
+    records in its own bounded store hands the thread that instead (:meth:`follow`). The
+    thread wakes every ``poll`` s, with ``period`` (the loop's) just after a cycle's frames
+    are out (:func:`idle_pause`).
     """
 
     def __init__(
@@ -108,7 +120,8 @@ class Recorder:
         self.status_period = status_period
         self.poll = poll
         self.capacity = capacity
-        self.dropped = 0
+        self._dropped = 0
+        self._sources: list[RecordSource] = []
         self.written = 0
         self.error: str | None = None
         self._buffer: collections.deque[Any] = collections.deque()
@@ -125,7 +138,17 @@ class Recorder:
         if len(self._buffer) < self.capacity:
             self._buffer.append(record)
         else:
-            self.dropped += 1
+            self._dropped += 1
+
+    def follow(self, source: RecordSource) -> None:
+        """Take ``source``'s records too, after the buffer's, every round (the last one at
+        :meth:`close`); its drops are counted as this recorder's."""
+        self._sources.append(source)
+
+    @property
+    def dropped(self) -> int:
+        """Records that never reached the sink: the buffer was full, or a source lost them."""
+        return self._dropped + sum(source.dropped for source in self._sources)
 
     def close(self) -> None:
         """Flush what is buffered, stop the thread, close the sink. Safe twice."""
@@ -137,23 +160,29 @@ class Recorder:
             self.sink = None
 
     def _drain(self) -> None:
-        import time
-
         last = None
         while True:
             finished = self._done.wait(idle_pause(time.monotonic(), last, self.period, self.poll))
             while self._buffer:
                 record = last = self._buffer.popleft()
-                if self.sink is not None and self.error is None:
-                    try:
-                        self.sink.write(record)
-                        self.written += 1
-                    except (OSError, ValueError) as exc:
-                        self.error = f"recording stopped: {exc}"
-                if self.status is not None:
-                    now = time.monotonic()
-                    if now - self._last_status >= self.status_period:
-                        self._last_status = now
-                        self.status(record)
+                self._write(record)
+            for source in self._sources:
+                for record in source.take():
+                    last = record
+                    self._write(record)
             if finished:
                 return
+
+    def _write(self, record: Any) -> None:
+        """One record to the sink, and to the status line when it is due."""
+        if self.sink is not None and self.error is None:
+            try:
+                self.sink.write(record)
+                self.written += 1
+            except (OSError, ValueError) as exc:
+                self.error = f"recording stopped: {exc}"
+        if self.status is not None:
+            now = time.monotonic()
+            if now - self._last_status >= self.status_period:
+                self._last_status = now
+                self.status(record)

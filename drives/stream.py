@@ -20,7 +20,9 @@ Each cycle:
    measured state entering M, V and G); joint torques become motor torques (eqs 5.16-5.17
    with the gear loss) and currents for dc joints, and steppers get N omega_d;
 4. every drive gets its clamped reference, then each protocol's end of cycle (402: SYNC);
-5. the cycle's record goes to the recorder thread through a bounded queue.
+5. the cycle's record goes to the recorder thread through a bounded queue (a compiled
+   whole cycle writes it into a ring of rows the recorder's thread takes it from:
+   :class:`RingRecords`).
 
 On any fault the loop sends zero references and stops every drive (quick stop / disable,
 or idle) in the cycle that saw the cause, then returns a summary naming the reason.
@@ -70,6 +72,74 @@ class CycleRecord(NamedTuple):
     position: Sequence[float]  # measured theta, rad
     velocity: Sequence[float]  # measured omega, rad/s
     error: Sequence[float]  # theta_d - theta, rad
+
+
+class RingRecords:
+    """The cycle records of a compiled whole cycle, which writes each cycle's into the next
+    row of ``rows`` (:func:`drives.cycle_kernel._keep`: its k, its start, then the record's
+    rows), for the recorder's thread to take (:meth:`Recorder.follow`) as CycleRecords, made
+    there and not on the loop's thread. The loop sets ``count`` to the cycles it has done
+    after each; the lateness and compute of cycle k are the loop's own ``lateness[k]`` and
+    ``compute[k]``. A row is written again ``len(rows)`` cycles on: one not taken by then is
+    dropped, and counted."""
+
+    def __init__(
+        self,
+        rows: np.ndarray,
+        joints: int,
+        plan_t: Sequence[float],
+        lateness: np.ndarray,
+        compute: np.ndarray,
+    ) -> None:
+        self.rows = rows
+        self.joints = joints
+        self.plan_t = plan_t
+        self.lateness = lateness
+        self.compute = compute
+        self.count = 0  # the cycles done, each a row
+        self.taken = 0
+        self._lost = 0
+
+    @property
+    def dropped(self) -> int:
+        """Records lost: those taken too late, and those not taken yet whose rows are to be
+        written again (the row after the last done one is the next cycle's, being written)."""
+        return self._lost + max(0, self.count - self.taken - (len(self.rows) - 1))
+
+    def take(self) -> list[CycleRecord]:
+        """The records of the cycles done since the last take, oldest first."""
+        from drives.cycle_kernel import RECORD, RING_K, RING_RECORD, RING_START
+
+        count, size = self.count, len(self.rows)
+        first = max(self.taken, count - (size - 1))
+        self._lost += first - self.taken
+        self.taken = count
+        if first == count:
+            return []
+        rows = self.rows[np.arange(first, count) % size].tolist()
+        n, plan_t, lateness, compute = self.joints, self.plan_t, self.lateness, self.compute
+        fields = [RING_RECORD + f * n for f in range(RECORD + 1)]
+        records = []
+        for row in rows:
+            k = int(row[RING_K])
+            sent, torque, theta, omega, errors = (
+                row[fields[f] : fields[f + 1]] for f in range(RECORD)
+            )
+            records.append(
+                CycleRecord(
+                    k,
+                    plan_t[k],
+                    row[RING_START],
+                    float(lateness[k]),
+                    float(compute[k]),
+                    sent,
+                    torque,
+                    theta,
+                    omega,
+                    errors,
+                )
+            )
+        return records
 
 
 @dataclass
@@ -597,7 +667,9 @@ class StreamLoop:
             IO_LENGTH,
             IO_NOW,
             IO_PREVIOUS,
+            IO_ROWS,
             IO_SPANS,
+            IO_START,
             IO_STATUS,
             IO_TAKEN,
             IO_WRITTEN,
@@ -616,9 +688,13 @@ class StreamLoop:
         stop_requested = self.stop_request.is_set
         drives = self.drives.drives
         recorder = self.recorder
-        plan_t = self.plan_t
         tapped = network.tapped
-        record, io = compiled.record, compiled.io
+        io = compiled.io
+        # the cycles' records: the kernel writes each into the ring, the recorder takes them
+        ring = RingRecords(compiled.ring, len(drives), self.plan_t, lateness, compute)
+        io[IO_ROWS] = 0  # the row of the first cycle's
+        if recorder is not None:
+            recorder.follow(ring)
         kernel, arguments = compiled.call()
         cycle = bound(kernel, *arguments)
         text = compiled.text
@@ -708,6 +784,7 @@ class StreamLoop:
             io[IO_PREVIOUS] = previous
             io[IO_AHEAD] = (k - previous) * period if cycles else 0.0
             io[IO_NOW] = now
+            io[IO_START] = start
             io[IO_LENGTH] = keep + got if text else table(waiting)
             cycle(*arguments)
             network.received += int(io[IO_TAKEN])
@@ -789,15 +866,9 @@ class StreamLoop:
                 summary.missed_deadlines += 1
                 summary.late_feedback += 1
             cycles += 1
+            ring.count = cycles
             previous = k
             last_start_cpu = start_cpu
-            if recorder is not None:
-                sent, torque, theta, omega, errors = record.tolist()
-                recorder.put(
-                    CycleRecord(
-                        k, plan_t[k], start, late, done - start, sent, torque, theta, omega, errors
-                    )
-                )
             k += 1
             if not text:
                 network.answer()  # inline simulated drives answer; the replies wait

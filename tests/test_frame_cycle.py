@@ -260,10 +260,10 @@ def test_a_bound_kernel_is_the_kernel_without_its_type_dispatch(loop: Loop) -> N
     dispatcher does; for arrays it was not compiled for, it is the dispatcher."""
     compiled = loop.compiled
     waiting = tpdo1(loop, [11] * len(loop.drives), [-3] * len(loop.drives))
-    image = compiled.image.copy()
+    image, rows = compiled.image.copy(), compiled.io[kernel.IO_ROWS]
     run_frames(loop, waiting, 2, 1)
     by_dispatcher = (compiled.image.copy(), compiled.record.copy(), compiled.io.copy())
-    compiled.image[:] = image
+    compiled.image[:], compiled.io[kernel.IO_ROWS] = image, rows  # the same cycle again
     _, arrays = compiled.call()
     bound = kernel.bound(kernel.frames, *arrays)
     assert bound is not kernel.frames
@@ -275,3 +275,44 @@ def test_a_bound_kernel_is_the_kernel_without_its_type_dispatch(loop: Loop) -> N
         assert np.array_equal(ours, theirs, equal_nan=True)
     floats = (compiled.frame_ids.astype(float), *arrays[1:])
     assert kernel.bound(kernel.frames, *floats) is kernel.frames
+
+
+def test_the_recorder_takes_each_cycle_s_record_from_the_ring_as_the_kernel_left_it(
+    loop: Loop,
+) -> None:
+    """RingRecords: per cycle the loop has done, a CycleRecord of what the kernel left in
+    ``record`` (sent, torque, theta, omega, error) with its k, its plan time and its start,
+    and the loop's lateness and compute of that k; oldest first, each once; rows written
+    again before they were taken are lost, and counted, the rest still taken."""
+    from drives.stream import CycleRecord, RingRecords
+
+    compiled, plan_t = loop.compiled, loop.loop.plan_t
+    n = len(loop.drives)
+    compiled.ring = np.zeros((4, kernel.RING_RECORD + kernel.RECORD * n))  # three kept
+    compiled.io[kernel.IO_ROWS] = 0
+    lateness, compute = np.full(len(plan_t), np.nan), np.full(len(plan_t), np.nan)
+    ring = RingRecords(compiled.ring, n, plan_t, lateness, compute)
+    done: list[CycleRecord] = []
+
+    def cycle(k: int, previous: int) -> None:
+        start = 1000.0 + k * 1e-3 + 3e-6 * len(done)
+        compiled.io[kernel.IO_START] = start
+        run_frames(loop, tpdo1(loop, [7 * k] * n, [k - 3] * n), k, previous)
+        lateness[k], compute[k] = 1e-6 * k, 2e-6 * k  # as the loop sets them, after the call
+        done.append(CycleRecord(k, plan_t[k], start, lateness[k], compute[k],
+                                *compiled.record.tolist()))  # fmt: skip
+        ring.count = len(done)
+
+    assert ring.take() == [] and ring.dropped == 0
+    for k, previous in ((1, 0), (2, 1), (5, 2)):  # cycles 3 and 4 skipped
+        cycle(k, previous)
+    assert ring.take() == done and ring.dropped == 0
+    assert ring.take() == []
+    for k in range(6, 9):
+        cycle(k, k - 1)
+    assert ring.take() == done[3:] and ring.dropped == 0
+    for k in range(9, 14):  # five done, three kept
+        cycle(k, k - 1)
+    assert ring.dropped == 2
+    assert ring.take() == done[-3:]
+    assert ring.dropped == 2 and ring.take() == []

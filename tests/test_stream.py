@@ -791,11 +791,34 @@ def assert_recorded_as_on_the_bus(
     summary: StreamSummary,
 ) -> None:
     """The recording holds what the drives' side of the bus saw: what they received, every
-    frame in order; of what they sent, only frames they sent, every cycle's TPDO1 of each."""
+    frame in order; of what they sent, only frames they sent, every cycle's TPDO1 of each.
+    And every cycle the loop ran, in order, each with the reference that went out in it."""
+    from drives.cia402_drive import _rated_torque
     from drives.replay import load_recording
+    from manipulator.trajectory import plan
 
-    frames = load_recording(record, frames=True).frames
+    recording = load_recording(record, frames=True)
+    frames = recording.frames
     assert frames is not None
+    # The cycles: each once, in order, at its planned time; the shoulder's references (its
+    # torque, in per mille of the rated torque) a run of its RPDO1s between the start-up's
+    # and the stop's.
+    cycles = recording.cycles
+    assert cycles.count == summary.cycles and summary.dropped_records == 0
+    ks = [int(k) for k in cycles.cycle]
+    assert ks == sorted(set(ks))
+    assert [float(t) for t in cycles.t] == [plan(bot).t[k] for k in ks]
+    shoulder = bot.joints[0]
+    per_mille = [round(1000 * tau / _rated_torque(shoulder)) for tau in cycles.reference[:, 0]]
+    targets = [
+        struct.unpack_from("<h", data, 2)[0]
+        for can_id, data in on_the_bus[Direction.RX]
+        if can_id == rpdo_id(1, shoulder.drive.node_id)
+    ]
+    assert any(
+        targets[first : first + len(per_mille)] == per_mille
+        for first in range(len(targets) - len(per_mille) + 1)
+    )
 
     def seen(rx: bool) -> list[tuple[int, bytes]]:
         return [
