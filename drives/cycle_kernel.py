@@ -62,6 +62,9 @@ from typing import TYPE_CHECKING, Any, TypeVar, cast
 import numba
 import numpy as np
 
+from drives.cia402 import Cia402Drive, CyclicPdos
+from drives.drive import Direction
+from drives.socketcand_client import frame_of, sent_frame_of
 from manipulator.control_kernel import (
     ARM,
     GEAR,
@@ -74,7 +77,6 @@ from manipulator.control_kernel import (
 if TYPE_CHECKING:
     import can
 
-    from drives.cia402 import CyclicPdos
     from drives.drive import Network
     from drives.stream import StreamLoop
 
@@ -597,8 +599,6 @@ def unsupported(loop: StreamLoop) -> str | None:
 def partial(loop: StreamLoop) -> str | None:
     """Why ``loop``'s frames are read and written in Python around :func:`command`, where
     :func:`exchange` or :func:`frames` would take the whole cycle (None: one does)."""
-    from drives.cia402 import Cia402Drive
-
     for drive in loop.drives.drives:
         if not isinstance(drive, Cia402Drive):
             return f"{drive.name} is a {drive.protocol} drive"
@@ -718,8 +718,6 @@ class CompiledCycle:
     def _route(self, loop: StreamLoop) -> None:
         """The relay's whole cycle: the ids the kernel decodes, the units it decodes with,
         the heads of the ``< send >`` elements it writes."""
-        from drives.cia402 import Cia402Drive
-
         joint, heads = self.joint, self.heads
         pdos: list[CyclicPdos] = [cast(Cia402Drive, d).cyclic() for d in self.drives]
         for i, pdo in enumerate(pdos):
@@ -744,8 +742,6 @@ class CompiledCycle:
         """The image from the enabled drives' feedback, as the Python cycles left it; for
         the whole cycle, also what the drives send and decode with (their rated torque read,
         their controlword, their last statusword)."""
-        from drives.cia402 import Cia402Drive
-
         self.pull()
         joint, image = self.joint, self.image
         for i, drive in enumerate(self.drives):
@@ -764,8 +760,6 @@ class CompiledCycle:
         image: at :meth:`load`, and after their decoders took frames the kernel left, with
         the image stored into their feedback first (:meth:`store`): a frame left is decoded
         after those the kernel took from the same read."""
-        from drives.cia402 import Cia402Drive
-
         image = self.image
         for i, drive in enumerate(self.drives):
             feedback = drive.feedback
@@ -832,27 +826,37 @@ class CompiledCycle:
             self.pull()
 
     def hand_over(
-        self, network: Network, waiting: list[can.Message], count: int, now: float
+        self,
+        network: Network,
+        waiting: list[can.Message],
+        count: int,
+        now: float,
+        in_one_piece: bool = False,
     ) -> bool:
         """After :func:`frames` on the table of ``waiting`` (its first ``count``): in the
         order they came, the frames the kernel took to the network's taps as received, and
         the rest to the drives' own decoders (:meth:`Network.dispatch`: judged, counted,
         tapped), on the image stored into their feedback and taken back after
-        (:meth:`pull`). Returns whether any were left; raises what a decoder raises."""
-        from drives.drive import Direction
-
+        (:meth:`pull`). ``in_one_piece`` (every tap takes lists: :attr:`Network.frames_tapped`):
+        all of them to the taps at once, first. Returns whether any were left; raises what
+        a decoder raises."""
         left = bool(self.io[IO_SPANS]) or count < len(waiting)
+        if in_one_piece:
+            if waiting:
+                network.tap_frames(waiting, Direction.RX)
+            if not left:
+                return False
         if left:
             self.store(now)
         try:
-            taps = network.tapped
+            taps = network.tapped and not in_one_piece
             for message, took in zip(waiting, self.frame_taken[:count].tolist(), strict=False):
                 if not took:
-                    network.dispatch(message)
+                    network.dispatch(message, in_one_piece)
                 elif taps:
                     network.tap(message, Direction.RX)
             for message in waiting[count:]:
-                network.dispatch(message)
+                network.dispatch(message, in_one_piece)
         finally:
             if left:
                 self.pull()
@@ -888,9 +892,6 @@ class CompiledCycle:
 
     def tap_received(self, network: Network, taken: np.ndarray, count: int) -> None:
         """The frames the kernel took from rx, to the network's taps as received."""
-        from drives.drive import Direction
-        from drives.socketcand_client import frame_of
-
         connection = network.connection
         assert connection is not None
         channel = connection.channel
@@ -903,8 +904,6 @@ class CompiledCycle:
     def tap_received_text(self, network: Network, taken: np.ndarray, count: int) -> None:
         """:meth:`tap_received` to taps that take text: the elements as read, in one
         piece (a recording parses them in its own process, off the loop's)."""
-        from drives.drive import Direction
-
         if not count:
             return
         rx = self.rx
@@ -913,15 +912,10 @@ class CompiledCycle:
 
     def tap_sent_text(self, network: Network, written: int, stamp: float) -> None:
         """:meth:`tap_sent` to taps that take text: tx[:written] as written."""
-        from drives.drive import Direction
-
         network.tap_text(self.tx[:written].tobytes(), Direction.TX, stamp)
 
     def tap_sent(self, network: Network, written: int, stamp: float) -> None:
         """The frames of tx[:written], to the network's taps as sent at ``stamp``."""
-        from drives.drive import Direction
-        from drives.socketcand_client import sent_frame_of
-
         for element in bytes(self.tx[:written]).decode("ascii").split(">")[:-1]:
             message = sent_frame_of(element.partition("<")[2].split(), stamp)
             if message is not None:

@@ -63,6 +63,10 @@ Tap = Callable[["can.Message", Direction], None]
 # A tap's form for frames held as socketcand text: (``< frame >`` or ``< send >`` elements,
 # their direction, the stamp of sent ones on the network's clock).
 TextTap = Callable[[bytes, Direction, float], None]
+# A tap's form for received frames handed over in one piece: a list of them, as they came,
+# that neither the network nor anyone else changes after (every bus hands out new Message
+# objects for what it receives).
+FramesTap = Callable[[list["can.Message"], Direction], None]
 Subscriber = Callable[["can.Message"], None]
 
 
@@ -80,6 +84,7 @@ class Network:
         self._routes: dict[int, tuple[Subscriber, ...]] = {}  # the same, as dispatch reads it
         self._taps: list[Tap] = []
         self._text_taps: list[TextTap | None] = []  # each tap's text form, if it has one
+        self._frames_taps: list[FramesTap | None] = []  # and its form for received lists
         self.sent = 0
         self.received = 0
         self.undecodable = 0
@@ -116,13 +121,18 @@ class Network:
             callbacks.remove(callback)
             self._routes[can_id] = tuple(callbacks)
 
-    def add_tap(self, tap: Tap, text: TextTap | None = None) -> None:
+    def add_tap(
+        self, tap: Tap, text: TextTap | None = None, frames: FramesTap | None = None
+    ) -> None:
         """Call ``tap(message, direction)`` for every frame sent or received. ``text``: the
         same tap for frames a loop holds as socketcand text (the compiled relay cycle,
         :mod:`drives.cycle_kernel`), which it then hands over as they are, unparsed, when
-        every tap has such a form (:attr:`text_tapped`)."""
+        every tap has such a form (:attr:`text_tapped`). ``frames``: the same tap for a
+        list of received frames, which a compiled cycle on python-can frames hands over in
+        one piece when every tap has such a form (:attr:`frames_tapped`)."""
         self._taps.append(tap)
         self._text_taps.append(text)
+        self._frames_taps.append(frames)
 
     def send(self, message: can.Message) -> None:
         """The one place frames leave: counted, tapped, then written to the bus (or, in a
@@ -184,6 +194,19 @@ class Network:
         return bool(self._taps)
 
     @property
+    def frames_tapped(self) -> bool:
+        """Whether taps listen and every one takes lists of received frames (:meth:`tap_frames`)."""
+        return bool(self._taps) and None not in self._frames_taps
+
+    def tap_frames(self, messages: list[can.Message], direction: Direction) -> None:
+        """:meth:`tap` for received frames in one piece, to every tap's list form (they are
+        then dispatched ``tapped``; see :meth:`tap_text` for when a loop asks
+        :attr:`frames_tapped`)."""
+        for tap in self._frames_taps:
+            if tap is not None:
+                tap(messages, direction)
+
+    @property
     def text_tapped(self) -> bool:
         """Whether taps listen and every one takes socketcand text (:meth:`tap_text`)."""
         return bool(self._taps) and None not in self._text_taps
@@ -210,11 +233,13 @@ class Network:
         self.last_error = f"bus error on {what}: {exc}"
         return DriveError(self.last_error)
 
-    def dispatch(self, message: can.Message) -> None:
-        """Hand a received frame to its subscribers; undecodable frames are only counted."""
+    def dispatch(self, message: can.Message, tapped: bool = False) -> None:
+        """Hand a received frame to its subscribers; undecodable frames are only counted.
+        ``tapped``: the taps have been given it already (:meth:`tap_frames`)."""
         self.received += 1
-        for tap in self._taps:
-            tap(message, Direction.RX)
+        if not tapped:
+            for tap in self._taps:
+                tap(message, Direction.RX)
         if message.is_error_frame:
             self.bus_errors += 1
             self.last_error = "error frame on the bus"

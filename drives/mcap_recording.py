@@ -847,23 +847,20 @@ class McapSink:
         """The :meth:`Network.add_tap` tap: copies what the frame holds (the message object
         may be reused by its sender) into the frame deque. About 0.3 us."""
         if len(self._frames) < self.capacity:
-            self._frames.append(
-                (
-                    message.timestamp,
-                    direction is self._rx,
-                    message.arbitration_id,
-                    message.is_extended_id
-                    | message.is_remote_frame << 1
-                    | message.is_error_frame << 2
-                    | message.is_fd << 3
-                    | message.bitrate_switch << 4
-                    | message.error_state_indicator << 5,
-                    message.dlc,
-                    bytes(message.data),
-                )
-            )
+            self._frames.append(_frame_tuple(message, direction is self._rx))
         else:
             self.dropped_frames += 1
+
+    def add_received(self, messages: list[can.Message], direction: Direction) -> None:
+        """The tap's form for received frames in one piece (:meth:`Network.add_tap`): the
+        list kept as it is, its frames copied by the feeder thread (:meth:`_collect`), not
+        on the caller's. Received frames are not changed after (every bus hands out new
+        Message objects); a sender's own frames may be reused: those go to
+        :meth:`add_frame`."""
+        if len(self._frames) < self.capacity:
+            self._frames.append((math.nan, direction is self._rx, None, 0, 0, messages))
+        else:
+            self.dropped_frames += len(messages)
 
     def add_text(self, elements: bytes, direction: Direction, stamp: float) -> None:
         """The tap's text form (:meth:`Network.add_tap`): frames as socketcand elements,
@@ -964,7 +961,7 @@ class McapSink:
                     None,
                 )
             )
-        frames = _take(self._frames, len(self._frames))
+        frames = _copied(_take(self._frames, len(self._frames)))
         if not (events or records or frames):
             return None
         return (
@@ -1005,6 +1002,38 @@ class McapSink:
                 if len(offsets) == 2:
                     break
         return offsets
+
+
+def _frame_tuple(message: can.Message, is_rx: bool) -> tuple[Any, ...]:
+    """A frame as the sink's deque holds it: (stamp, is_rx, id, flags, dlc, data)."""
+    return (
+        message.timestamp,
+        is_rx,
+        message.arbitration_id,
+        message.is_extended_id
+        | message.is_remote_frame << 1
+        | message.is_error_frame << 2
+        | message.is_fd << 3
+        | message.bitrate_switch << 4
+        | message.error_state_indicator << 5,
+        message.dlc,
+        bytes(message.data),
+    )
+
+
+def _copied(frames: list[tuple[Any, ...]]) -> list[tuple[Any, ...]]:
+    """The deque's items with each list of received frames (:meth:`McapSink.add_received`)
+    made the frames' own items, in its place; text stays text (the writer parses it)."""
+    if not any(type(frame[5]) is list for frame in frames):
+        return frames
+    copied: list[tuple[Any, ...]] = []
+    for frame in frames:
+        held = frame[5]
+        if type(held) is list:
+            copied.extend([_frame_tuple(message, frame[1]) for message in held])
+        else:
+            copied.append(frame)
+    return copied
 
 
 def _take(items: collections.deque[Any], count: int) -> list[Any]:

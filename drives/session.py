@@ -109,7 +109,11 @@ def run_stream(
         sink = open_sink(record, robot, trajectory, mode, loop_bus)
         add_frame = getattr(sink, "add_frame", None)
         if add_frame is not None:
-            network.add_tap(add_frame, text=getattr(sink, "add_text", None))
+            network.add_tap(
+                add_frame,
+                text=getattr(sink, "add_text", None),
+                frames=getattr(sink, "add_received", None),
+            )
         recorder = Recorder(sink, status=status, period=1.0 / trajectory.rate).start()
         try:
             drives = build_drives(robot, network)

@@ -720,6 +720,8 @@ class StreamLoop:
                 network.dispatch_text("")
         else:  # python-can frames taken off the bus; the drives' own frames sent
             take_waiting, send_frames = network.take_waiting, network.send_frames
+            # Every tap (a recording) takes the received frames as the list they came in.
+            in_one_piece = network.frames_tapped
             table, hand_over = compiled.table, compiled.hand_over
             payload_bytes = compiled.payload_bytes  # the memory of the kernel's payloads
             sent_frames = compiled.frames_sent
@@ -814,7 +816,7 @@ class StreamLoop:
                 count = int(io[IO_LENGTH])
                 if tapped or io[IO_SPANS] or count < len(waiting):
                     try:
-                        if hand_over(network, waiting, count, now):
+                        if hand_over(network, waiting, count, now, in_one_piece):
                             check_faults = True
                     except DriveError as exc:
                         self._fault(summary, k, str(exc))

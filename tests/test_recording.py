@@ -3,6 +3,7 @@ plain mcap reader; the sink as the loop uses it; simulations in the same layout.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
@@ -67,14 +68,26 @@ def test_cycles_come_back_cycle_for_cycle(
     assert math.isnan(cycles.velocity[list(cycles.cycle).index(5), 1])
 
 
+@pytest.mark.parametrize("received", ["one by one", "in lists"])
 def test_frames_come_back_with_direction_flags_and_bus_timestamps(
-    tmp_path: Path, example_robot: Robot, trajectory: Trajectory
+    tmp_path: Path, example_robot: Robot, trajectory: Trajectory, received: str
 ) -> None:
     frames = synthetic_frames(500)
-    run = record_run(tmp_path / "run.mcap", example_robot, trajectory, [], frames)
-    recorded = load_recording(run.path, frames=True).frames
+    if received == "one by one":
+        sink = record_run(tmp_path / "run.mcap", example_robot, trajectory, [], frames).sink
+    else:  # a compiled cycle's form of the tap: each run of received frames in one piece
+        sink = McapSink(tmp_path / "run.mcap", example_robot, trajectory, "closed")
+        for rx, run in itertools.groupby(frames, key=lambda frame: frame[1] is Direction.RX):
+            messages = [message for message, _ in run]
+            if rx:
+                sink.add_received(messages, Direction.RX)
+            else:
+                for message in messages:
+                    sink.add_frame(message, Direction.TX)
+        sink.close()
+    recorded = load_recording(tmp_path / "run.mcap", frames=True).frames
     assert recorded is not None and recorded.count == len(frames)
-    offset = run.sink.clock_offset
+    offset = sink.clock_offset
     for i, (message, direction) in enumerate(frames):
         assert recorded.timestamp[i] == message.timestamp
         rx = direction is Direction.RX
@@ -127,7 +140,7 @@ def test_frames_handed_over_as_socketcand_text_come_back_as_the_frames_they_spel
         assert frames.dlc[i] == len(data) and frames.data[i] == data
 
 
-def test_a_full_sink_counts_each_frame_of_the_text_it_drops(
+def test_a_full_sink_counts_each_frame_of_the_text_or_list_it_drops(
     tmp_path: Path, example_robot: Robot, trajectory: Trajectory
 ) -> None:
     # No room at all: whatever the feeder thread has taken meanwhile, both pieces drop.
@@ -135,6 +148,9 @@ def test_a_full_sink_counts_each_frame_of_the_text_it_drops(
     sink.add_text(b"< send 201 1 01 >", Direction.TX, LOOP_T0)
     sink.add_text(b"< send 201 1 02 >< send 202 1 03 >< send 080 0  >", Direction.TX, LOOP_T0)
     assert sink.dropped_frames == 4
+    received = [can.Message(arbitration_id=0x181, data=b"\x01")] * 2
+    sink.add_received(received, Direction.RX)
+    assert sink.dropped_frames == 6
     sink.close()
 
 

@@ -758,9 +758,23 @@ def test_a_recording_through_the_relay_holds_the_frames_on_the_bus(
     assert_recorded_as_on_the_bus(record, on_the_bus, bot, summary)
 
 
-def test_an_in_process_recording_holds_the_frames_on_the_bus(tmp_path: Path) -> None:
+@pytest.mark.parametrize("form", ["lists", "messages"])
+def test_an_in_process_recording_holds_the_frames_on_the_bus(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, form: str
+) -> None:
     """The compiled cycle on python-can frames hands the recording the frames it takes
-    itself as well as those its decoders take, and those it sends."""
+    itself as well as those its decoders take, and those it sends: what it received as the
+    lists they came in (or, where a tap takes only Messages, one by one)."""
+    from drives.mcap_recording import McapSink
+
+    lists = []
+    add_received = McapSink.add_received
+
+    def counted(self: McapSink, messages: list[can.Message], direction: Direction) -> None:
+        lists.append(direction)
+        add_received(self, messages, direction)
+
+    monkeypatch.setattr(McapSink, "add_received", counted if form == "lists" else None)
     bot = robot("example_3a", patient=True)
     # The drives' side of the bus; each drive's boot-up (CiA 301) went out as it was made,
     # before the tap could be added.
@@ -781,6 +795,7 @@ def test_an_in_process_recording_holds_the_frames_on_the_bus(tmp_path: Path) -> 
     summary = run_stream(bot, record=record, on_ready=on_ready)
     assert_cycle(summary, "in-process")
     assert summary.faults == [] and summary.cycles > 1000
+    assert set(lists) == ({Direction.RX} if form == "lists" else set())
     assert_recorded_as_on_the_bus(record, on_the_bus, bot, summary)
 
 
