@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TypeVar, cast
 
@@ -528,8 +529,8 @@ def exchange(rx, routes, joint, image, record, plan, arm, gear, heads, tx, spans
 @inline
 def _take_frames(ids, data, lengths, count, routes, joint, image, now, taken) -> int:
     """Take the steady cyclic frames of the table's first ``count`` (frame j: id ids[j], -1
-    for one the kernel must leave, and its lengths[j] <= 8 bytes at data[8 j:]): taken[j]
-    1 for each decoded into the image, 0 for each left. Returns how many were left."""
+    for one the kernel must leave, and its lengths[j] <= 8 bytes at data[j]): taken[j] 1
+    for each decoded into the image, 0 for each left. Returns how many were left."""
     left = 0
     for j in range(count):
         can_id = ids[j]
@@ -538,7 +539,7 @@ def _take_frames(ids, data, lengths, count, routes, joint, image, now, taken) ->
             length = lengths[j]
             word = 0
             for b in range(length):
-                word |= int(data[8 * j + b]) << (8 * b)
+                word |= int(data[j, b]) << (8 * b)
             took = _apply(can_id, word, length, routes, joint, image, now)
         taken[j] = took
         if not took:
@@ -621,10 +622,28 @@ def precompile(joints: int = 2) -> None:
     ring = np.zeros((1, RING_RECORD + RECORD * joints))
     exchange(rx, routes, joint, image, record, plan, arm, gear, heads,
              np.zeros(TX, dtype=np.uint8), spans, spans.copy(), ring, io)  # fmt: skip
-    table = np.zeros(SPANS, dtype=np.int64)
-    frames(table, np.zeros(8 * SPANS, dtype=np.uint8), table, routes, joint, image, record,
-           plan, arm, gear, table, np.zeros(8 * joints, dtype=np.uint8), ring, io)  # fmt: skip
+    ids, data, lengths = frame_table(bytearray(TABLE_ROW * SPANS))
+    frames(ids, data, lengths, routes, joint, image, record, plan, arm, gear,
+           np.zeros(SPANS, dtype=np.int64), np.zeros(8 * joints, dtype=np.uint8), ring,
+           io)  # fmt: skip
     command(joint, image, record, plan, arm, gear, io)
+
+
+# A row of the table of received frames: id (int64), length (int64), 8 bytes of data.
+_ROW = struct.Struct("<qq8s")
+_pack_row = _ROW.pack_into
+TABLE_ROW = _ROW.size
+
+
+def frame_table(rows: bytearray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ids, the data (a row of 8 bytes each) and the lengths of the table of received
+    frames held in ``rows``, as :func:`frames` takes them: views, each frame's row filled
+    by one ``struct.pack_into`` (:meth:`CompiledCycle.table`)."""
+    count = len(rows) // TABLE_ROW
+    ids = np.ndarray((count,), np.int64, rows, 0, (TABLE_ROW,))
+    lengths = np.ndarray((count,), np.int64, rows, 8, (TABLE_ROW,))
+    data = np.ndarray((count, 8), np.uint8, rows, 16, (TABLE_ROW, 1))
+    return ids, data, lengths
 
 
 def bound(kernel: Callable[..., None], *arrays: Any) -> Callable[..., None]:
@@ -701,13 +720,11 @@ class CompiledCycle:
         self.rx = bytearray(65536 + 4096 if self.text else 0)
         self.rx_array = np.frombuffer(self.rx, dtype=np.uint8)
         self.tx = np.zeros(TX if self.text else 0, dtype=np.uint8)
-        # On any other bus, python-can frames: those received, a table of SPANS (their ids,
-        # -1 for one the kernel leaves; their data, 8 bytes a row; lengths; taken or not),
+        # On any other bus, python-can frames: those received, a table of SPANS (frame_table:
+        # their ids, -1 for one the kernel leaves; their lengths; their data), taken or not,
         # and each drive's RPDO1 data, 8 bytes a drive, for the frames the drives send.
-        self.frame_ids = np.full(SPANS, -1, dtype=np.int64)
-        self.frame_bytes = bytearray(8 * SPANS)
-        self.frame_data = np.frombuffer(self.frame_bytes, dtype=np.uint8)
-        self.frame_lengths = np.zeros(SPANS, dtype=np.int64)
+        self.frame_rows = bytearray(TABLE_ROW * SPANS)
+        self.frame_ids, self.frame_data, self.frame_lengths = frame_table(self.frame_rows)
         self.frame_taken = np.zeros(SPANS, dtype=np.int64)
         self.payload_bytes = bytearray(8 * n)
         self.payloads = np.frombuffer(self.payload_bytes, dtype=np.uint8)
@@ -792,9 +809,10 @@ class CompiledCycle:
 
     def table(self, waiting: list[can.Message]) -> int:
         """The first :data:`SPANS` of the python-can frames ``waiting`` into the table
-        :func:`frames` takes them from: a standard data frame of up to 8 bytes by its id,
-        anything else as -1 (left to the drives' decoders). Returns how many went in."""
-        ids, lengths, data = self.frame_ids, self.frame_lengths, self.frame_bytes
+        :func:`frames` takes them from, a row each (:func:`frame_table`): a standard data
+        frame of up to 8 bytes by its id, anything else as -1 (left to the drives'
+        decoders). Returns how many went in."""
+        rows, pack = self.frame_rows, _pack_row
         count = min(len(waiting), SPANS)
         for j in range(count):
             message = waiting[j]
@@ -806,11 +824,9 @@ class CompiledCycle:
                 or message.is_remote_frame
                 or message.is_error_frame
             ):
-                ids[j] = -1
+                pack(rows, TABLE_ROW * j, -1, 0, b"")
             else:
-                ids[j] = message.arbitration_id
-                lengths[j] = size
-                data[8 * j : 8 * j + size] = frame
+                pack(rows, TABLE_ROW * j, message.arbitration_id, size, frame)
         return count
 
     def hand_over_text(self, network: Network, now: float) -> None:
