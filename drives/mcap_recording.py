@@ -750,7 +750,9 @@ class McapSink:
 
     Everything a caller hands over goes into a bounded deque (``capacity`` items each for
     cycles and frames; beyond it items are dropped and counted in ``dropped_cycles`` and
-    ``dropped_frames``), taken every ``tick`` s by the sink's feeder thread to its writer:
+    ``dropped_frames``; a piece of text or a list of received frames, one cycle's read, is
+    one item: the frames of at most ``capacity`` reads are held, what the bus carried in
+    as many periods), taken every ``tick`` s by the sink's feeder thread to its writer:
 
     * ``writer="process"`` (the default): a recording process of its own encodes and
       writes; this process only pickles a batch per tick (a few microseconds per cycle of
