@@ -553,10 +553,10 @@ def frames(
 ):
     """The whole cycle on python-can frames (module docstring): the first io[IO_LENGTH] of
     the received table (:func:`_take_frames`) taken, then the rules, the law and the
-    references (the record also in the ring's next row); each drive's RPDO1 data at
-    payloads[8 i:] (io[IO_WRITTEN]: the number of RPDO1s, 0: nothing to send, the cycle
-    stops). io[IO_SPANS]: the frames left to the drives' decoders, io[IO_TAKEN]: those
-    taken."""
+    references (the record also in the ring's next row); each drive's RPDO1 data written
+    into payloads[i], the memory of its frame's data (io[IO_WRITTEN]: the number of
+    RPDO1s, 0: nothing written, nothing to send, the cycle stops). io[IO_SPANS]: the
+    frames left to the drives' decoders, io[IO_TAKEN]: those taken."""
     count = int(io[IO_LENGTH])
     left = _take_frames(ids, data, lengths, count, routes, joint, image, io[IO_NOW], taken)
     io[IO_SPANS] = left
@@ -568,7 +568,7 @@ def frames(
         n = joint.shape[1]
         for i in range(n):
             for b in range(int(joint[DATA_BYTES, i])):
-                payloads[8 * i + b] = _rpdo1_byte(joint, image, i, b)
+                payloads[i][b] = _rpdo1_byte(joint, image, i, b)
         io[IO_WRITTEN] = n
 
 
@@ -624,8 +624,8 @@ def precompile(joints: int = 2) -> None:
              np.zeros(TX, dtype=np.uint8), spans, spans.copy(), ring, io)  # fmt: skip
     ids, data, lengths = frame_table(bytearray(TABLE_ROW * SPANS))
     frames(ids, data, lengths, routes, joint, image, record, plan, arm, gear,
-           np.zeros(SPANS, dtype=np.int64), np.zeros(8 * joints, dtype=np.uint8), ring,
-           io)  # fmt: skip
+           np.zeros(SPANS, dtype=np.int64),
+           tuple(np.zeros(8, dtype=np.uint8) for _ in range(joints)), ring, io)  # fmt: skip
     command(joint, image, record, plan, arm, gear, io)
 
 
@@ -726,9 +726,8 @@ class CompiledCycle:
         self.frame_rows = bytearray(TABLE_ROW * SPANS)
         self.frame_ids, self.frame_data, self.frame_lengths = frame_table(self.frame_rows)
         self.frame_taken = np.zeros(SPANS, dtype=np.int64)
-        self.payload_bytes = bytearray(8 * n)
-        self.payloads = np.frombuffer(self.payload_bytes, dtype=np.uint8)
         self.frames_sent: list[can.Message] = []  # the RPDO1s, then the SYNC
+        self.payloads: tuple[np.ndarray, ...] = ()  # the memory of each RPDO1's data
         if whole:
             self._route(loop)
 
@@ -754,6 +753,9 @@ class CompiledCycle:
         heads[len(pdos), : len(sync)] = np.frombuffer(sync, dtype=np.uint8)
         self.io[IO_SYNC_LENGTH] = len(sync)
         self.frames_sent = [pdo.rpdo1_frame for pdo in pdos] + [pdos[0].sync_frame]
+        # The kernel fills each RPDO1's data where the frame holds it (a bytearray the
+        # drive packs in place too): nothing is copied before the frames are sent.
+        self.payloads = tuple(np.frombuffer(pdo.rpdo1_frame.data, np.uint8) for pdo in pdos)
 
     def load(self) -> None:
         """The image from the enabled drives' feedback, as the Python cycles left it; for
@@ -878,10 +880,11 @@ class CompiledCycle:
                 self.pull()
         return left
 
-    def call(self) -> tuple[Callable[..., None], tuple[np.ndarray, ...]]:
-        """The kernel a cycle calls and the arrays it calls it on, ``io`` last:
-        :func:`exchange` on the socketcand text, :func:`frames` on the table of python-can
-        frames, or :func:`command` (the rules and the law only)."""
+    def call(self) -> tuple[Callable[..., None], tuple[Any, ...]]:
+        """The kernel a cycle calls and the arrays it calls it on (and, for :func:`frames`,
+        the tuple of the RPDO1s' data), ``io`` last: :func:`exchange` on the socketcand
+        text, :func:`frames` on the table of python-can frames, or :func:`command` (the
+        rules and the law only)."""
         rules = (self.joint, self.image, self.record, self.plan, self.arm, self.gear)
         if self.text:
             return exchange, (
@@ -899,9 +902,14 @@ class CompiledCycle:
         """Compile (or load from numba's cache) before the first cycle, on copies, with
         nothing to read."""
         kernel, arguments = self.call()
-        copies = [array.copy() for array in arguments]
-        copies[-1][IO_LENGTH] = 0
-        kernel(*copies)
+        *arrays, io = arguments
+        copies = [
+            tuple(a.copy() for a in array) if isinstance(array, tuple) else array.copy()
+            for array in arrays
+        ]
+        io = io.copy()
+        io[IO_LENGTH] = 0
+        kernel(*copies, io)
 
     # --- taps (a recording): only when one listens; as the text read and written when every
     # tap takes it (Network.text_tapped), else as can.Message objects ----------------------

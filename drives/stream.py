@@ -723,13 +723,7 @@ class StreamLoop:
             # Every tap (a recording) takes the received frames as the list they came in.
             in_one_piece = network.frames_tapped
             table, hand_over = compiled.table, compiled.hand_over
-            payload_bytes = compiled.payload_bytes  # the memory of the kernel's payloads
-            sent_frames = compiled.frames_sent
-            # each RPDO1's data, filled from the kernel's payloads: (data, first byte, end)
-            rpdo1s = [
-                (frame.data, 8 * i, 8 * i + len(frame.data))
-                for i, frame in enumerate(sent_frames[: len(drives)])
-            ]
+            sent_frames = compiled.frames_sent  # their data as the kernel wrote it
         compiled.load()
         check_faults = True  # the drives' decoders may have set a fault: judge it
         reason: str | None = None
@@ -845,8 +839,6 @@ class StreamLoop:
                 elif tapped:
                     compiled.tap_sent(network, written, clock())
             elif io[IO_WRITTEN]:
-                for frame, first, end in rpdo1s:
-                    frame[:] = payload_bytes[first:end]
                 try:
                     send_frames(sent_frames)
                 except DriveError as exc:

@@ -141,10 +141,9 @@ def test_the_kernel_sends_what_the_python_cycle_sends(mode: str, data: st.DataOb
         compiled = made.compiled
         assert compiled.io[kernel.IO_STATUS] == kernel.OK
         assert compiled.io[kernel.IO_WRITTEN] == len(made.drives)
-        ours = [
-            (f.arbitration_id, bytes(compiled.payload_bytes[8 * i : 8 * i + len(f.data)]))
-            for i, f in enumerate(compiled.frames_sent[:-1])
-        ] + [(compiled.frames_sent[-1].arbitration_id, b"")]
+        ours = [(f.arbitration_id, bytes(f.data)) for f in compiled.frames_sent[:-1]] + [
+            (compiled.frames_sent[-1].arbitration_id, b"")
+        ]
         # the Python cycle on the same feedback
         for message in tpdo1(made, counts, units):
             made.network.dispatch(message)
