@@ -708,7 +708,8 @@ class CompiledCycle:
         )
         self.image = np.zeros((IMAGE, n))
         self.record = np.zeros((RECORD, n))
-        self.ring = np.zeros((RING, RING_RECORD + RECORD * n))  # the whole cycle's records
+        # the whole cycle's records (written now: no page first touched in a cycle)
+        self.ring = np.full((RING, RING_RECORD + RECORD * n), np.nan)
         self.io = np.zeros(IO)
         self.io[IO_CLOSED] = loop.mode == "closed"
         self.io[IO_TIMEOUT_CYCLES] = loop.robot.spec.stream.feedback_timeout_cycles
@@ -719,10 +720,11 @@ class CompiledCycle:
         self.taken = np.zeros((SPANS, 2), dtype=np.int64)
         self.rx = bytearray(65536 + 4096 if self.text else 0)
         self.rx_array = np.frombuffer(self.rx, dtype=np.uint8)
+        self.rx_view = memoryview(self.rx)
         self.tx = np.zeros(TX if self.text else 0, dtype=np.uint8)
         # On any other bus, python-can frames: those received, a table of SPANS (frame_table:
-        # their ids, -1 for one the kernel leaves; their lengths; their data), taken or not,
-        # and each drive's RPDO1 data, 8 bytes a drive, for the frames the drives send.
+        # their ids, -1 for one the kernel leaves; their lengths; their data), taken or not;
+        # and the frames the drives send, with each RPDO1's data filled by the kernel.
         self.frame_rows = bytearray(TABLE_ROW * SPANS)
         self.frame_ids, self.frame_data, self.frame_lengths = frame_table(self.frame_rows)
         self.frame_taken = np.zeros(SPANS, dtype=np.int64)
@@ -927,16 +929,20 @@ class CompiledCycle:
 
     def tap_received_text(self, network: Network, taken: np.ndarray, count: int) -> None:
         """:meth:`tap_received` to taps that take text: the elements as read, in one
-        piece (a recording parses them in its own process, off the loop's)."""
+        piece (a recording parses them in its own process, off the loop's): where the
+        kernel left none, the read up to its last whole element as it is."""
         if not count:
             return
-        rx = self.rx
-        elements = b"".join([rx[first:end] for first, end in taken[:count].tolist()])
+        if not self.io[IO_SPANS]:
+            elements = bytes(self.rx_view[: int(self.io[IO_CONSUMED])])
+        else:
+            rx = self.rx
+            elements = b"".join([rx[first:end] for first, end in taken[:count].tolist()])
         network.tap_text(elements, Direction.RX, math.nan)
 
-    def tap_sent_text(self, network: Network, written: int, stamp: float) -> None:
-        """:meth:`tap_sent` to taps that take text: tx[:written] as written."""
-        network.tap_text(self.tx[:written].tobytes(), Direction.TX, stamp)
+    def tap_sent_text(self, network: Network, written: memoryview, stamp: float) -> None:
+        """:meth:`tap_sent` to taps that take text: the write (of tx) as written."""
+        network.tap_text(bytes(written), Direction.TX, stamp)
 
     def tap_sent(self, network: Network, written: int, stamp: float) -> None:
         """The frames of tx[:written], to the network's taps as sent at ``stamp``."""

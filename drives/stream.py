@@ -707,7 +707,7 @@ class StreamLoop:
             # Message objects made on the loop's thread.
             as_text = network.text_tapped
             rx, taken = compiled.rx, compiled.taken
-            rx_view = memoryview(rx)
+            rx_view = compiled.rx_view
             tx_view = compiled.tx.data
             sock = connection.sock
             recv_into, sendall = sock.recv_into, sock.sendall
@@ -828,14 +828,15 @@ class StreamLoop:
             # 4. the frames (none where a rule the kernel judged held nothing against them)
             if text:
                 written = int(io[IO_WRITTEN])
+                out = tx_view[:written]
                 try:
-                    sendall(tx_view[:written])
+                    sendall(out)
                 except OSError as exc:
                     self._fault(summary, k, str(network.bus_error("send", exc)))
                     break
                 network.sent += frames_per_write
                 if as_text:
-                    compiled.tap_sent_text(network, written, clock())
+                    compiled.tap_sent_text(network, out, clock())
                 elif tapped:
                     compiled.tap_sent(network, written, clock())
             elif io[IO_WRITTEN]:
