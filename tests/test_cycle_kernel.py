@@ -411,6 +411,40 @@ def test_a_fault_the_drives_decoders_find_in_a_span_is_the_drives_state(loop: Lo
     assert compiled.io[kernel.IO_SPANS] == 0 and compiled.io[kernel.IO_TAKEN] == 1
 
 
+@pytest.mark.parametrize("left", [False, True])
+def test_a_text_tap_is_given_each_frame_of_the_read_once(loop: Loop, left: bool) -> None:
+    """The read to a recording's text tap (CompiledCycle.tap_received_text): as it is where
+    the kernel took every element, else the elements it took; the elements it left reach
+    the taps through the drives' decoders. Every frame of the read once, as read."""
+    from drives.mcap_recording import _frames_of_text
+
+    n = len(loop.drives)
+    text = tpdo1(loop, [5] * n, [-7] * n)
+    if left:  # an EMCY between the TPDO1s: the drives' decoders take it
+        emcy = element(0x80 + loop.drives[0].node_id, bytes.fromhex("1023010000000000"))
+        text = emcy.join([text[: len(text) // n], text[len(text) // n :]])
+    pieces: list[bytes] = []
+    messages: list[can.Message] = []
+    loop.network.add_tap(
+        lambda message, _: messages.append(message),
+        text=lambda elements, _, stamp: pieces.append(elements),
+    )
+    run_kernel(loop, text + "< frame 18")  # and the start of the next read's first element
+    compiled = loop.compiled
+    assert bool(compiled.io[kernel.IO_SPANS]) is left
+    compiled.tap_received_text(loop.network, compiled.taken, int(compiled.io[kernel.IO_TAKEN]))
+    if left:
+        compiled.hand_over_text(loop.network, loop.network.clock())
+    got = [
+        (frame[2], frame[5]) for piece in pieces for frame in _frames_of_text(piece, True, 0.0)
+    ] + [(message.arbitration_id, bytes(message.data)) for message in messages]
+    expected = [
+        (frame[2], frame[5]) for frame in _frames_of_text(text.encode("ascii"), True, 0.0)
+    ]
+    assert len(expected) == n + left
+    assert sorted(got) == sorted(expected)
+
+
 def test_the_kernel_is_used_only_where_it_applies(relay: RelayHandle) -> None:
     made = enabled_loop(relay, "example_3a")
     try:
