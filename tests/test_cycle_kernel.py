@@ -438,9 +438,7 @@ def test_a_text_tap_is_given_each_frame_of_the_read_once(loop: Loop, left: bool)
     got = [
         (frame[2], frame[5]) for piece in pieces for frame in _frames_of_text(piece, True, 0.0)
     ] + [(message.arbitration_id, bytes(message.data)) for message in messages]
-    expected = [
-        (frame[2], frame[5]) for frame in _frames_of_text(text.encode("ascii"), True, 0.0)
-    ]
+    expected = [(frame[2], frame[5]) for frame in _frames_of_text(text.encode("ascii"), True, 0.0)]
     assert len(expected) == n + left
     assert sorted(got) == sorted(expected)
 
