@@ -21,9 +21,10 @@ closed connection is a bus error, where the client would report no frame forever
 TCP_NODELAY, which the client's ``tcp_tune`` sets on connecting, stays on; its other half,
 a TCP_QUICKACK re-armed after every read and write, is not done here. A cycle's write
 follows its read within the period and carries the ACK of what was read; a re-arm after
-the read sends a bare ACK some tens of microseconds earlier, a segment through the
-loopback in the loop's own system call (about 10 us of the loop's CPU a cycle on this
-kind of host, measured), and the one after the write acknowledges nothing.
+the read sends a bare ACK some tens of microseconds earlier, a segment of its own sent in
+the loop's system call (to the relay through the loopback: about 10 us of the loop's CPU
+a cycle on this kind of host, measured), and the one after the write had nothing left to
+acknowledge.
 
 When the client's private attributes are not where this python-can keeps them, there is
 no fast path and :class:`Network` uses the client's ``recv`` and ``send`` as they are.
