@@ -34,13 +34,14 @@ ending the row early; a row that still stops says at which cycle, and its shares
 the cycles it reached.
 Figures: missed deadlines (%: a cycle that starts more than a period late, or finds no
 feedback newer than the last cycle's; for the canopen anchor too, by its PDOs' receive
-stamps; for armdrive split by cause: late wake-ups and preemptions, the host's, overruns
-and late feedback), period error (lateness of each cycle's start) p50/p99/max (armdrive's max is its
-longest wake-up delay before a skip, as the other loops, which catch up instead, measure
-theirs), host CPU per cycle (the loop's thread, and the whole process), and the highest rate
-held in-process without misses in 5 s (and without misses of armdrive's own making, and the
-floor's by the first rule, each rate run by both one after the other: a miss of the floor's
-is the host's, not the tool's).
+stamps; for armdrive split by cause: late wake-ups and preemptions, the host's, overruns,
+cycles the simulated drives answered in the loop's thread took, and late feedback), period
+error (lateness of each cycle's start) p50/p99/max (armdrive's max is its longest wake-up
+delay before a skip, as the other loops, which catch up instead, measure theirs), host CPU
+per cycle (the loop's thread, and the whole process), and the highest rate held
+in-process without misses in 5 s (and without misses of armdrive's own making, and the
+floor's by the first rule, each rate run by both one after the other: a miss of the
+floor's is the host's, not the tool's).
 """
 
 from __future__ import annotations
@@ -107,6 +108,7 @@ def _causes(figures: dict[str, float]) -> str:
         (figures.get("missed_wake"), "late wake-ups"),
         (figures.get("missed_preempted"), "preempted"),
         (figures.get("missed_overrun"), "overruns"),
+        (figures.get("missed_drives"), "to the sim drives"),
         (figures.get("missed_feedback"), "feedback late"),
     ]
     known = [f"{share:.2f} % {name}" for share, name in causes if share is not None]
@@ -440,6 +442,7 @@ def ours(robot: Robot, bus: Any = None, record: Path | None = None) -> dict[str,
         "missed_wake": 100.0 * summary.late_wakes / reached,
         "missed_preempted": 100.0 * summary.preempted / reached,
         "missed_overrun": 100.0 * summary.overruns / reached,
+        "missed_drives": 100.0 * summary.drives_late / reached,
         "missed_feedback": 100.0 * summary.late_feedback / reached,
         "p50": summary.lateness_p50,
         "p99": summary.lateness_p99,
@@ -635,7 +638,8 @@ RATES = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 4000.0)
 def highest_rates(seconds: float) -> tuple[float, float, float]:
     """The highest rate (Hz) at which a short in-process run misses no deadline; the same
     counting only the misses of the loop's own making (overruns and late feedback, not the
-    host's late wake-ups and preemptions); and the bare sleep loop's by the first rule.
+    host's late wake-ups and preemptions, nor those of the simulated drives answered in the
+    loop's thread); and the bare sleep loop's by the first rule.
     Each rate is run by both loops one after the other (so that both meet the same host).
     Prints each rate's figures; returns (ours, ours but for the host's misses, the floor's)."""
     held = {"ours": 0.0, "own": 0.0, "floor": 0.0}
@@ -653,7 +657,10 @@ def highest_rates(seconds: float) -> tuple[float, float, float]:
         # the host's misses skip cycles too: the run only has to end without a fault
         own = {
             **figures,
-            "missed": figures["missed"] - figures["missed_wake"] - figures["missed_preempted"],
+            "missed": figures["missed"]
+            - figures["missed_wake"]
+            - figures["missed_preempted"]
+            - figures["missed_drives"],
             "completed": 1.0 - figures["faulted"],
         }
         for name, result in (("ours", figures), ("own", own), ("floor", floor)):
@@ -753,7 +760,8 @@ def main() -> None:
     print(
         f"  highest rate held in-process without a miss in 5 s: {held:g} Hz "
         f"(the bare sleep loop: {floor:g} Hz); without a miss of the loop's own making "
-        f"(an overrun or late feedback; late wake-ups and preemptions are the host's): "
+        f"(an overrun or late feedback; late wake-ups and preemptions are the host's, a cycle "
+        f"the sim drives took the drives'): "
         f"{own:g} Hz"
     )
 

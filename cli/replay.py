@@ -234,6 +234,7 @@ def print_summary(summary: ReplaySummary) -> None:
             run_timing.get("preempted_cycles", 0),
             run_timing["overrun_cycles"],
             run_timing["late_feedback_cycles"],
+            run_timing.get("drives_late_cycles", 0),  # not in recordings before it was
         )
     if summary.missed_deadlines_source == "cycles":
         missed += " (counted from the cycles: the run's own count is not in the file)"

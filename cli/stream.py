@@ -181,7 +181,11 @@ def _report(summary: StreamSummary, json_output: bool) -> None:
         f"{summary.robot}: {summary.mode} loop, {summary.cycles}/{summary.planned_cycles} "
         f"cycles at {summary.rate:g} Hz, {summary.missed_deadlines} missed deadlines"
         + missed_causes(
-            summary.late_wakes, summary.preempted, summary.overruns, summary.late_feedback
+            summary.late_wakes,
+            summary.preempted,
+            summary.overruns,
+            summary.late_feedback,
+            summary.drives_late,
         ),
         ["joint", "max |error| (deg)", "bound (deg)", "within"],
         rows,

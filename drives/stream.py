@@ -161,13 +161,17 @@ class StreamSummary:
     planned_cycles: int = 0
     missed_deadlines: int = 0
     # The missed, by cause (they add up to missed_deadlines):
-    # overruns: a cycle whose own CPU time (the thread's CPU clock) exceeds the period, and
-    # what it makes late; such a loop cannot keep the rate however the host behaves. Any
-    # other cycle lost while working was held up by the host: with the thread woken late
-    # (late_wakes, which also counts cycles lost while the loop slept) or off the CPU.
+    # overruns: a cycle whose own CPU time (the thread's CPU clock, without the simulated
+    # drives answered in it) exceeds the period, and what it makes late; such a loop cannot
+    # keep the rate however the host behaves. drives_late: lost to the simulated drives
+    # answered in the loop's thread (the embedded default), their CPU time in it taking the
+    # period (a catch-up of their plant after a stall). Any other cycle lost while working
+    # was held up by the host: with the thread woken late (late_wakes, which also counts
+    # cycles lost while the loop slept) or off the CPU.
     late_wakes: int = 0
     preempted: int = 0
     overruns: int = 0
+    drives_late: int = 0
     late_feedback: int = 0  # on time, but no feedback newer than the last cycle's at the start
     max_error: list[float] = field(default_factory=list)
     bound: list[float] = field(default_factory=list)
@@ -229,6 +233,7 @@ class StreamSummary:
                 "late_wake_cycles": self.late_wakes,
                 "preempted_cycles": self.preempted,
                 "overrun_cycles": self.overruns,
+                "drives_late_cycles": self.drives_late,
                 "late_feedback_cycles": self.late_feedback,
             },
             "dropped_records": self.dropped_records,
@@ -255,7 +260,8 @@ class StreamLoop:
     ) -> None:
         """``guest_cpu()``, called in the loop's thread, is the CPU time simulated drives
         served inline (:meth:`drives.simdrives.SimulatedDrives.answer`) have spent in it so
-        far: it is reported apart from the loop's own."""
+        far: it is reported apart from the loop's own, and a cycle it makes late is not the
+        loop's overrun."""
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.robot = robot
@@ -448,6 +454,8 @@ class StreamLoop:
         wake_delay_max = -math.inf
         thread_cpu = time.thread_time
         last_start_cpu = thread_cpu()  # the thread's CPU clock at the last cycle's start
+        guest_cpu = self.guest_cpu  # and the simulated drives' share of it
+        last_start_guest = guest_cpu()
         while k < samples:
             deadline = t0 + k * period
             remaining = deadline - clock()
@@ -455,6 +463,7 @@ class StreamLoop:
                 network.idle(remaining)
             start = clock()
             start_cpu = thread_cpu()  # to tell a preemption from the loop's own work
+            start_guest = guest_cpu()
             try:
                 network.poll(0.0)  # the period's frames: feedback, heartbeats, EMCY
             except DriveError as exc:
@@ -465,7 +474,13 @@ class StreamLoop:
                 wake_delay_max = late
             if late > period:  # skip to the cycle the clock is in: no catch-up burst
                 skipped = _skip(
-                    summary, late, period, remaining, start_cpu - last_start_cpu, samples - 1 - k
+                    summary,
+                    late,
+                    period,
+                    remaining,
+                    start_cpu - last_start_cpu,
+                    start_guest - last_start_guest,
+                    samples - 1 - k,
                 )
                 k += skipped
                 deadline += skipped * period
@@ -581,8 +596,10 @@ class StreamLoop:
                     summary,
                     period,
                     thread_cpu() - start_cpu,
+                    guest_cpu() - start_guest,
                     remaining,
                     start_cpu - last_start_cpu,
+                    start_guest - last_start_guest,
                     done - start,
                     late,
                 )
@@ -592,6 +609,7 @@ class StreamLoop:
             cycles += 1
             previous = k
             last_start_cpu = start_cpu
+            last_start_guest = start_guest
             if self.recorder is not None:
                 self.recorder.put(
                     CycleRecord(
@@ -740,6 +758,8 @@ class StreamLoop:
         wake_delay_max = -math.inf
         now = clock()
         last_start_cpu = thread_cpu()
+        guest_cpu = self.guest_cpu
+        last_start_guest = guest_cpu()
         while k < samples:
             deadline = t0 + k * period
             remaining = deadline - clock()
@@ -747,6 +767,7 @@ class StreamLoop:
                 idle(remaining)
             start = clock()
             start_cpu = thread_cpu()
+            start_guest = guest_cpu()
             # 1. the read
             if text:
                 try:
@@ -769,7 +790,13 @@ class StreamLoop:
                 wake_delay_max = late
             if late > period:
                 skipped = _skip(
-                    summary, late, period, remaining, start_cpu - last_start_cpu, samples - 1 - k
+                    summary,
+                    late,
+                    period,
+                    remaining,
+                    start_cpu - last_start_cpu,
+                    start_guest - last_start_guest,
+                    samples - 1 - k,
                 )
                 k += skipped
                 deadline += skipped * period
@@ -852,8 +879,10 @@ class StreamLoop:
                     summary,
                     period,
                     thread_cpu() - start_cpu,
+                    guest_cpu() - start_guest,
                     remaining,
                     start_cpu - last_start_cpu,
+                    start_guest - last_start_guest,
                     done - start,
                     late,
                 )
@@ -864,6 +893,7 @@ class StreamLoop:
             ring.count = cycles
             previous = k
             last_start_cpu = start_cpu
+            last_start_guest = start_guest
             k += 1
             if not text:
                 network.answer()  # inline simulated drives answer; the replies wait
@@ -991,18 +1021,22 @@ def _skip(
     period: float,
     remaining: float,
     last_work: float,
+    last_drives: float,
     left: int,
 ) -> int:
     """The cycles a start ``late`` s past its deadline skips (at most ``left``), counted as
     missed by their cause: ``remaining`` > 0, the loop slept through them (the host woke it
-    late); else the last cycle's work (``last_work`` of CPU) ran into them, or it fit a
-    period and its thread was off the CPU."""
+    late); else the last cycle's work (``last_work`` of CPU, ``last_drives`` of it the
+    simulated drives' answered in the loop's thread) ran into them, the loop's own or the
+    drives', or it fit a period and its thread was off the CPU."""
     skipped = min(int(late // period), left)
     summary.missed_deadlines += skipped
     if remaining > 0:
         summary.late_wakes += skipped
-    elif last_work > period:
+    elif last_work - last_drives > period:
         summary.overruns += skipped
+    elif last_work > period:
+        summary.drives_late += skipped
     else:
         summary.preempted += skipped
     return skipped
@@ -1012,17 +1046,23 @@ def _late_command(
     summary: StreamSummary,
     period: float,
     work: float,
+    drives: float,
     remaining: float,
     last_work: float,
+    last_drives: float,
     took: float,
     late: float,
 ) -> None:
     """A cycle whose command went out more than a period late, counted by its cause: its
-    work (``work`` of CPU), or the last cycle's, longer than a period; else it woke late (if
-    less than a period), or its thread was off the CPU while it worked (``took`` s)."""
+    work (``work`` of CPU, ``drives`` of it the simulated drives' answered in the loop's
+    thread), or the last cycle's, longer than a period, the loop's own or with the drives';
+    else it woke late (if less than a period), or its thread was off the CPU while it
+    worked (``took`` s)."""
     summary.missed_deadlines += 1
-    if work > period or (remaining <= 0 and last_work > period):
+    if work - drives > period or (remaining <= 0 and last_work - last_drives > period):
         summary.overruns += 1
+    elif work > period or (remaining <= 0 and last_work > period):
+        summary.drives_late += 1
     elif remaining > 0 and took - work < late:
         summary.late_wakes += 1
     else:

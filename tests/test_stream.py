@@ -514,12 +514,19 @@ def test_missing_feedback_stops_the_run(transport: str, name: str) -> None:
 
 def assert_missed_add_up(summary: StreamSummary) -> None:
     """Every missed deadline has one cause, and the JSON says the same."""
-    causes = summary.late_wakes + summary.preempted + summary.overruns + summary.late_feedback
+    causes = (
+        summary.late_wakes
+        + summary.preempted
+        + summary.overruns
+        + summary.drives_late
+        + summary.late_feedback
+    )
     assert causes == summary.missed_deadlines
     timing = summary.as_json()["timing"]
     assert timing["late_wake_cycles"] == summary.late_wakes
     assert timing["preempted_cycles"] == summary.preempted
     assert timing["overrun_cycles"] == summary.overruns
+    assert timing["drives_late_cycles"] == summary.drives_late
 
 
 class _SlowStopRequest(threading.Event):
@@ -567,6 +574,41 @@ def test_a_cycle_held_up_off_the_cpu_is_preempted_not_an_overrun() -> None:
     assert summary.late_wakes == 0  # it never slept
     # (a host stall the guest is not told of counts as the thread's CPU: rarely an overrun)
     assert summary.overruns < summary.preempted // 10
+    assert_missed_add_up(summary)
+
+
+def test_cycles_the_simulated_drives_take_are_theirs_not_the_loop_s_overruns() -> None:
+    """On the embedded default the simulated drives answer in the loop's thread. When their
+    answer takes the period (here 2.5 periods of CPU now and then, as a catch-up of their
+    plant after a stall does), the cycles lost are theirs (drives_late), not overruns: the
+    loop's own CPU is its thread's without theirs."""
+    bot = robot("example_3a", patient=True)
+    period = 1.0 / bot.spec.trajectory.rate
+    slow = []
+
+    def ready(embedded: EmbeddedBus | None) -> None:
+        assert embedded is not None
+        drives = embedded.drives
+        tick, calls = drives._tick, itertools.count()
+
+        def slow_tick() -> None:  # inside answer(): its CPU is the drives'
+            if next(calls) % 300 == 299:
+                slow.append(True)
+                end = time.thread_time() + 2.5 * period
+                while time.thread_time() < end:
+                    pass
+            tick()
+
+        drives._tick = slow_tick  # type: ignore[method-assign]
+
+    summary = run_stream(bot, on_ready=ready)
+    assert summary.faults == [], summary.faults
+    assert_cycle(summary, "in-process")
+    assert len(slow) >= 5
+    assert summary.drives_late >= len(slow)  # each lost a cycle or two
+    # (a host stall the guest is not told of counts as the thread's CPU: rarely an overrun)
+    assert summary.overruns < summary.drives_late // 4
+    assert summary.as_json()["timing"]["drives_late_cycles"] == summary.drives_late
     assert_missed_add_up(summary)
 
 
