@@ -646,6 +646,20 @@ def frame_table(rows: bytearray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return ids, data, lengths
 
 
+def _copied(argument: Any) -> Any:
+    """A copy of an array (or of each of a tuple of them) with its shape and strides."""
+    if isinstance(argument, tuple):
+        return tuple(_copied(array) for array in argument)
+    if argument.flags.c_contiguous:
+        return argument.copy()
+    shape, strides = argument.shape, argument.strides
+    span = sum((size - 1) * stride for size, stride in zip(shape, strides, strict=True))
+    memory = np.empty(span + argument.itemsize, dtype=np.uint8)
+    copy = np.ndarray(argument.shape, argument.dtype, memory, 0, argument.strides)
+    copy[...] = argument
+    return copy
+
+
 def bound(kernel: Callable[..., None], *arrays: Any) -> Callable[..., None]:
     """``kernel``'s compiled code for these arguments' types, to be called on exactly these
     arrays (a loop's, made once) without numba's type dispatch on every call: half a
@@ -901,17 +915,18 @@ class CompiledCycle:
         return command, (*rules, self.io)
 
     def warm(self) -> None:
-        """Compile (or load from numba's cache) before the first cycle, on copies, with
-        nothing to read."""
-        kernel, arguments = self.call()
-        *arrays, io = arguments
-        copies = [
-            tuple(a.copy() for a in array) if isinstance(array, tuple) else array.copy()
-            for array in arrays
-        ]
-        io = io.copy()
-        io[IO_LENGTH] = 0
-        kernel(*copies, io)
+        """Compile (or load from numba's cache) before the first cycle, on copies of the
+        arguments of the same types (:meth:`stand_ins`), with nothing to read."""
+        kernel, _ = self.call()
+        copies = self.stand_ins()
+        copies[-1][IO_LENGTH] = 0
+        kernel(*copies)
+
+    def stand_ins(self) -> list[Any]:
+        """Copies of :meth:`call`'s arguments, each of its argument's numba type: a strided
+        view (the table of received frames) a strided copy, not a contiguous one, for which
+        the kernel would be compiled at the first cycle instead (some 6 ms)."""
+        return [_copied(argument) for argument in self.call()[1]]
 
     # --- taps (a recording): only when one listens; as the text read and written when every
     # tap takes it (Network.text_tapped), else as can.Message objects ----------------------

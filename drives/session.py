@@ -119,9 +119,8 @@ def run_stream(
             drives = build_drives(robot, network)
             guest_cpu = None
             if embedded is not None:
-                # the loop runs in this thread (loop.run() below), read every cycle
-                simulated, loop_thread = embedded.drives, threading.get_ident()
-                guest_cpu = lambda: simulated.cpu_in(loop_thread)  # noqa: E731
+                simulated = embedded.drives
+                guest_cpu = lambda: simulated.cpu_in(threading.get_ident())  # noqa: E731
             loop = StreamLoop(
                 robot,
                 trajectory,

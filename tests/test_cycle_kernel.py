@@ -476,6 +476,26 @@ def signatures() -> tuple[list[Any], ...]:
     )
 
 
+def test_warm_compiles_for_the_types_the_loop_then_calls_with(relay: RelayHandle) -> None:
+    """CompiledCycle.warm runs the kernel on stand-ins of the loop's own arguments' numba
+    types (a strided view stays strided): the first cycle compiles nothing (it took 6 ms
+    when the table of received frames was warmed as a contiguous copy)."""
+    import numba
+
+    made = enabled_loop(relay, "example_3a")
+    on_frames = enabled_loop(None, "example_3a", bus=can.Bus(interface="virtual", channel="s"))
+    try:
+        for compiled in (made.compiled, on_frames.compiled):
+            _, arguments = compiled.call()
+            stand_ins = compiled.stand_ins()
+            assert [numba.typeof(a) for a in stand_ins] == [numba.typeof(a) for a in arguments]
+            assert all(a is not b for a, b in zip(stand_ins, arguments, strict=True))
+        assert not on_frames.compiled.frame_ids.flags.c_contiguous  # the case in point
+    finally:
+        made.close()
+        on_frames.close()
+
+
 def test_precompile_compiles_what_a_loop_then_calls(relay: RelayHandle) -> None:
     kernel.precompile(2)
     compiled = signatures()
