@@ -443,6 +443,9 @@ def ours(robot: Robot, bus: Any = None, record: Path | None = None) -> dict[str,
         "missed_preempted": 100.0 * summary.preempted / reached,
         "missed_overrun": 100.0 * summary.overruns / reached,
         "missed_drives": 100.0 * summary.drives_late / reached,
+        # the loop's own making, from the counts (a difference of the shares above can be
+        # a rounding error off zero)
+        "missed_own": 100.0 * (summary.overruns + summary.late_feedback) / reached,
         "missed_feedback": 100.0 * summary.late_feedback / reached,
         "p50": summary.lateness_p50,
         "p99": summary.lateness_p99,
@@ -657,10 +660,7 @@ def highest_rates(seconds: float) -> tuple[float, float, float]:
         # the host's misses skip cycles too: the run only has to end without a fault
         own = {
             **figures,
-            "missed": figures["missed"]
-            - figures["missed_wake"]
-            - figures["missed_preempted"]
-            - figures["missed_drives"],
+            "missed": figures["missed_own"],
             "completed": 1.0 - figures["faulted"],
         }
         for name, result in (("ours", figures), ("own", own), ("floor", floor)):
