@@ -7,12 +7,14 @@ run's length), closed loop (computed torque, eq 6.3):
 
 0. the floor: a bare Python loop that sleeps to each deadline and does nothing else; and
    the host's price of sleeping: the loop's control law timed back to back, right after a
-   1 ms sleep and after 1 ms of spinning (:func:`cold_start`);
+   1 ms sleep and after 1 ms of spinning (:func:`cold_start`); each with the CPUs' idle
+   states held as armdrive holds them, and left alone;
 1. armdrive in-process: the embedded default (simulated drives on the in-process virtual
    bus, answering inline in the loop's thread; their CPU is shown apart; the loop's whole
-   cycle compiled on python-can frames, :func:`drives.cycle_kernel.frames`), without and with
-   the recording `armdrive stream` makes by default (MCAP, its writer process; the
-   recording issue's cost in the loop);
+   cycle compiled on python-can frames, :func:`drives.cycle_kernel.frames`); the same with
+   the idle states left alone (``stream.cpu_wakeup_latency: null``: what holding them
+   saves); and with the recording `armdrive stream` makes by default (MCAP, its writer
+   process; the recording issue's cost in the loop);
 2. armdrive across processes: `armdrive bus serve` and `armdrive sim-drives` in their own
    processes, this process streaming through the relay, its cycle compiled
    (:mod:`drives.cycle_kernel`); then, on the same connection, the relay cycle's system
@@ -27,7 +29,11 @@ run's length), closed loop (computed torque, eq 6.3):
    drives over SDO, ``sleep`` to each deadline, the same control law), against the same
    simulated drives through the relay.
 
-Every loop runs at the scheduling armdrive's loop takes (SCHED_FIFO 50 where permitted).
+Every loop runs at the scheduling armdrive's loop takes (SCHED_FIFO 50 where permitted)
+and, but for the rows that say "idle states alone", with every CPU's wake-up latency held
+at 0 us as armdrive's loop holds it (``stream.cpu_wakeup_latency``, Linux's PM QoS: idle
+CPUs poll instead of halting); `armdrive bus serve` and `armdrive sim-drives` hold it too
+while they run, so the relay rows and the anchor all run with it.
 armdrive's 30 s rows run with the supervisor's feedback timeout at 1 s (the config's is 3
 cycles): a peer held off the CPU counts as missed cycles, as in the anchor, instead of
 ending the row early; a row that still stops says at which cycle, and its shares are of
@@ -54,6 +60,8 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +72,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.common import ROOT, armdrive  # noqa: E402
 from manipulator import Robot, load_robot  # noqa: E402
+from manipulator.schema import StreamSpec  # noqa: E402
 
 CONFIG = ROOT / "configs" / "example_3a.yaml"
 
@@ -75,18 +84,39 @@ CONFIG = ROOT / "configs" / "example_3a.yaml"
 PATIENT_FEEDBACK_CYCLES = 1000
 
 
-def stretched(seconds: float, rate: float = 1000.0, feedback_cycles: int | None = None) -> Robot:
+# The CPUs' wake-up latency armdrive's loop holds by default (stream.cpu_wakeup_latency).
+HELD = StreamSpec().cpu_wakeup_latency
+
+
+def stretched(
+    seconds: float,
+    rate: float = 1000.0,
+    feedback_cycles: int | None = None,
+    wakeup_latency: float | None = HELD,
+) -> Robot:
     """example_3a with its move lasting ``seconds`` at ``rate``; ``feedback_cycles``: the
-    supervisor's feedback timeout, if not the config's."""
+    supervisor's feedback timeout, if not the config's; ``wakeup_latency``: the stream's
+    ``cpu_wakeup_latency``."""
     base = load_robot(CONFIG)
     trajectory = base.spec.trajectory.model_copy(update={"duration": seconds, "rate": rate})
-    update: dict[str, Any] = {"trajectory": trajectory}
+    stream: dict[str, Any] = {"cpu_wakeup_latency": wakeup_latency}
     if feedback_cycles is not None:
-        update["stream"] = base.spec.stream.model_copy(
-            update={"feedback_timeout_cycles": feedback_cycles}
-        )
+        stream["feedback_timeout_cycles"] = feedback_cycles
+    update = {"trajectory": trajectory, "stream": base.spec.stream.model_copy(update=stream)}
     spec = base.spec.model_copy(update=update)
     return Robot(spec, base.source, base.text)
+
+
+@contextmanager
+def as_the_loop_runs(wakeup_latency: float | None = HELD) -> Iterator[None]:
+    """A hand-timed loop's block under what armdrive's loop runs under by default: SCHED_FIFO
+    at stream.realtime_priority's default, and the CPUs' wake-up latency held at
+    ``wakeup_latency`` (stream.cpu_wakeup_latency's default; None: left alone). Both where
+    permitted."""
+    from drives.timing import cpu_wakeup_latency, realtime
+
+    with realtime(StreamSpec().realtime_priority), cpu_wakeup_latency(wakeup_latency):
+        yield
 
 
 def describe(label: str, figures: dict[str, float]) -> None:
@@ -115,17 +145,19 @@ def _causes(figures: dict[str, float]) -> str:
     return f" ({', '.join(known)})" if known else ""
 
 
-def bare_loop(seconds: float, rate: float = 1000.0) -> dict[str, float]:
+def bare_loop(
+    seconds: float, rate: float = 1000.0, wakeup_latency: float | None = HELD
+) -> dict[str, float]:
     """The machine's own floor: a Python thread that sleeps to each absolute deadline and
-    does nothing else, at the loop's scheduling. No loop on this machine starts its cycles
-    more punctually than this one."""
-    from drives.timing import realtime, tighten_timer_slack
+    does nothing else, at the loop's scheduling (:func:`as_the_loop_runs`). No loop on this
+    machine starts its cycles more punctually than this one."""
+    from drives.timing import tighten_timer_slack
 
     period = 1.0 / rate
     cycles = int(seconds * rate)
     late = np.empty(cycles)
     tighten_timer_slack()
-    with realtime(50):
+    with as_the_loop_runs(wakeup_latency):
         cpu = time.thread_time()
         start = time.monotonic() + period
         for k in range(cycles):
@@ -161,7 +193,7 @@ def relay_floor(bus: Any, seconds: float, rate: float = 1000.0) -> dict[str, flo
     answer each SYNC with their TPDO1s. Returns CPU per cycle and the bytes read a cycle."""
     import socket
 
-    from drives.timing import realtime, tighten_timer_slack
+    from drives.timing import tighten_timer_slack
 
     sock = _started_socket(bus)
     # example_3a's RPDO1s (controlword + torque, controlword + velocity; the controlword
@@ -171,7 +203,7 @@ def relay_floor(bus: Any, seconds: float, rate: float = 1000.0) -> dict[str, flo
     cycles = int(seconds * rate)
     read = 0
     tighten_timer_slack()
-    with realtime(50):
+    with as_the_loop_runs():
         cpu = time.thread_time()
         start = time.monotonic() + period
         for k in range(cycles):
@@ -213,7 +245,7 @@ def relay_essentials(bus: Any, robot: Robot, seconds: float, rate: float = 1000.
         tpdo_id,
     )
     from drives.cia402_drive import _rated_torque
-    from drives.timing import realtime, tighten_timer_slack
+    from drives.timing import tighten_timer_slack
     from manipulator.control import ComputedTorque, MotorReferences, ScalarDynamics
     from manipulator.error_bound import critical_damping, tracking_error_bound
     from manipulator.trajectory import plan
@@ -274,7 +306,7 @@ def relay_essentials(bus: Any, robot: Robot, seconds: float, rate: float = 1000.
     missed = 0
     broken = 0
     tighten_timer_slack()
-    with realtime(50):
+    with as_the_loop_runs():
         cpu = time.thread_time()
         start = time.monotonic() + period
         for k in range(cycles):
@@ -345,14 +377,18 @@ def relay_essentials(bus: Any, robot: Robot, seconds: float, rate: float = 1000.
     return cpu / cycles
 
 
-def cold_start(robot: Robot, samples: int = 2000) -> dict[str, float]:
+def cold_start(
+    robot: Robot, samples: int = 2000, wakeup_latency: float | None = HELD
+) -> dict[str, float]:
     """The host's price of sleeping: one cycle's control law of the loop (eq 6.3 and the
     motor references, as Python floats) timed back to back, right after each 1 ms sleep,
-    and after each 1 ms of spinning instead, at the loop's scheduling. On a virtual machine
-    whose idle core leaves the guest, each sleep costs the next few microseconds of Python
-    a multiple of their time (caches and branch predictors no longer hold the loop's code),
-    and so every loop here pays that multiple on its work. Returns each median, s."""
-    from drives.timing import realtime, tighten_timer_slack
+    and after each 1 ms of spinning instead, at the loop's scheduling (``wakeup_latency``
+    as :func:`as_the_loop_runs`). On a virtual machine whose idle core leaves the guest,
+    each sleep costs the next few microseconds of Python a multiple of their time (caches
+    and branch predictors no longer hold the loop's code), and so every loop here pays that
+    multiple on its work; an idle CPU that polls (the wake-up latency held at 0) stays in
+    the guest. Returns each median, s."""
+    from drives.timing import tighten_timer_slack
     from manipulator.control import ComputedTorque, MotorReferences, ScalarDynamics
 
     computed_torque = ComputedTorque(ScalarDynamics(robot.arm.parameters), [400.0] * 2, [40.0] * 2)
@@ -371,7 +407,7 @@ def cold_start(robot: Robot, samples: int = 2000) -> dict[str, float]:
     took: dict[str, list[float]] = {wait: [] for wait in waits}
     rounds = 10  # the three in turn, a block of each a round: a noisy spell of the host's
     tighten_timer_slack()  # falls on all three, not on one
-    with realtime(50):
+    with as_the_loop_runs(wakeup_latency):
         for _ in range(rounds):
             for wait in waits:
                 for _ in range(samples // rounds):
@@ -591,9 +627,7 @@ def canopen_anchor(robot: Robot, bus: Any) -> dict[str, float]:
     late = []
     stale = []  # cycles whose feedback had not come since the last (armdrive's rule)
     seen = [None] * len(targets)
-    from drives.timing import realtime
-
-    with realtime(robot.spec.stream.realtime_priority):  # as armdrive's loop runs
+    with as_the_loop_runs(robot.spec.stream.cpu_wakeup_latency):  # as armdrive's loop runs
         cpu = time.process_time()
         thread_cpu = time.thread_time()
         start = time.monotonic() + period
@@ -703,16 +737,20 @@ def main() -> None:
         describe(label, figures)
 
     row("bare sleep loop (the floor)", bare_loop(args.seconds))
-    cold = cold_start(robot)
-    print(
-        "  the host's price of sleeping: the loop's control law takes "
-        f"{cold['back_to_back'] * 1e6:.1f} us back to back, "
-        f"{cold['after_sleep'] * 1e6:.1f} us right after a 1 ms sleep "
-        f"({cold['after_sleep'] / cold['back_to_back']:.1f}x), "
-        f"{cold['after_spin'] * 1e6:.1f} us after 1 ms of spinning "
-        f"({cold['after_spin'] / cold['back_to_back']:.1f}x)"
-    )
+    row("bare sleep loop, idle states alone", bare_loop(args.seconds, wakeup_latency=None))
+    for wakeup_latency, idle in ((HELD, "held"), (None, "left alone")):
+        cold = cold_start(robot, wakeup_latency=wakeup_latency)
+        print(
+            f"  the host's price of sleeping, idle states {idle}: the loop's control law "
+            f"takes {cold['back_to_back'] * 1e6:.1f} us back to back, "
+            f"{cold['after_sleep'] * 1e6:.1f} us right after a 1 ms sleep "
+            f"({cold['after_sleep'] / cold['back_to_back']:.1f}x), "
+            f"{cold['after_spin'] * 1e6:.1f} us after 1 ms of spinning "
+            f"({cold['after_spin'] / cold['back_to_back']:.1f}x)"
+        )
     row("armdrive, in-process", ours(robot))
+    alone = stretched(args.seconds, feedback_cycles=PATIENT_FEEDBACK_CYCLES, wakeup_latency=None)
+    row("armdrive, in-process, idle states alone", ours(alone))
     with tempfile.TemporaryDirectory() as directory:
         run = Path(directory) / "run.mcap"
         row("armdrive, in-process, recording", ours(robot, record=run))
@@ -752,7 +790,7 @@ def main() -> None:
     for label, figures in rows.items():
         if label.startswith("armdrive"):
             print(
-                f"    {label:<33} {figures['cpu_loop'] / anchor['cpu_loop']:5.2f}x  "
+                f"    {label:<40} {figures['cpu_loop'] / anchor['cpu_loop']:5.2f}x  "
                 f"{figures['cpu_process'] / anchor['cpu_process']:5.2f}x"
             )
     print("  rates in-process, 5 s each, against the bare sleep loop at the same rate:")

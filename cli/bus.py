@@ -51,6 +51,17 @@ def serve(
             help="Relay under SCHED_FIFO at this priority where permitted (0: normal).",
         ),
     ] = 50,
+    cpu_wakeup_latency: Annotated[
+        int,
+        typer.Option(
+            "--cpu-wakeup-latency",
+            min=-1,
+            metavar="US",
+            help="While serving, keep every CPU out of idle states slower to leave than this "
+            "many microseconds (Linux PM QoS, where permitted; 0: idle CPUs poll; -1: leave "
+            "them alone).",
+        ),
+    ] = 0,
     json_output: JsonOption = False,
 ) -> None:
     with handled(json_output):
@@ -58,6 +69,7 @@ def serve(
         import time
 
         from drives.relay import run_relay
+        from drives.timing import cpu_wakeup_latency as held_wakeup_latency
         from drives.timing import realtime
 
         handler = logging.StreamHandler(sys.stderr)
@@ -81,7 +93,10 @@ def serve(
 
         started = time.monotonic()
         try:
-            with realtime(realtime_priority):
+            with (
+                realtime(realtime_priority),
+                held_wakeup_latency(None if cpu_wakeup_latency < 0 else cpu_wakeup_latency * 1e-6),
+            ):
                 stats = run_relay(host, port, on_ready=ready)
         finally:
             relay_log.removeHandler(handler)

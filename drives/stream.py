@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from drives.drive import Drive, DriveError, DriveSet, DriveState, Network
-from drives.timing import realtime, tighten_timer_slack
+from drives.timing import cpu_wakeup_latency, realtime, tighten_timer_slack
 from manipulator.control import ComputedTorque, MotorReferences, ScalarDynamics
 from manipulator.error_bound import critical_damping, tracking_error_bound
 
@@ -189,6 +189,7 @@ class StreamSummary:
     cpu_per_cycle: float = math.nan  # the loop's own CPU, s per cycle
     drives_cpu_per_cycle: float = 0.0  # simulated drives answered in the loop's thread
     scheduling: str = "normal"  # the loop thread's: "SCHED_FIFO 50", or why not
+    cpu_wakeup_latency: str = "not held"  # the CPUs' held while it ran: "0 us", or why not
     # which cycle ran: "compiled" (the whole relay cycle, drives.cycle_kernel), "compiled
     # (python-can frames)" (the whole cycle on any other bus), "compiled rules and law
     # (frames in Python: why)", or "python: why not"
@@ -229,6 +230,7 @@ class StreamSummary:
                 "cpu_per_cycle": self.cpu_per_cycle,
                 "drives_cpu_per_cycle": self.drives_cpu_per_cycle,
                 "scheduling": self.scheduling,
+                "cpu_wakeup_latency": self.cpu_wakeup_latency,
                 "cycle": self.cycle,
                 "late_wake_cycles": self.late_wakes,
                 "preempted_cycles": self.preempted,
@@ -379,7 +381,11 @@ class StreamLoop:
             summary.stop_reason = summary.faults[-1].reason
             self._stop_all(summary)
             return summary
-        with realtime(self.robot.spec.stream.realtime_priority) as scheduling:
+        spec = self.robot.spec.stream
+        with (
+            realtime(spec.realtime_priority) as scheduling,
+            cpu_wakeup_latency(spec.cpu_wakeup_latency) as wakeup_latency,
+        ):
             if compiled is not None and compiled.whole:
                 cycles, cpu, guest = self._compiled_cycles(summary, lateness, compute, compiled)
             else:
@@ -387,6 +393,7 @@ class StreamLoop:
             summary.cycles = cycles
             self._stop_all(summary)  # still at the loop's priority
         summary.scheduling = scheduling
+        summary.cpu_wakeup_latency = wakeup_latency
         summary.cpu_per_cycle = (cpu - guest) / max(cycles, 1)
         summary.drives_cpu_per_cycle = guest / max(cycles, 1)
         _timing(summary, lateness, compute)

@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 import os
+import struct
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
+
+# Linux's PM QoS request for every CPU's wake-up latency: held while the file is open.
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
+_MAX_REQUEST = 2**31 - 1  # us: the request is a signed 32-bit number
 
 
 def tighten_timer_slack() -> None:
@@ -50,3 +55,37 @@ def realtime(priority: int) -> Iterator[str]:
         yield f"SCHED_FIFO {priority}"
     finally:
         os.sched_setscheduler(0, policy, param)
+
+
+@contextmanager
+def cpu_wakeup_latency(limit: float | None, device: str = CPU_DMA_LATENCY) -> Iterator[str]:
+    """Keep every CPU out of idle states that take longer than ``limit`` s to leave, for the
+    block: Linux's PM QoS request, held open on ``/dev/cpu_dma_latency`` (as cyclictest
+    does). At 0 an idle CPU polls instead of halting, so a timer or a frame wakes the
+    thread waiting for it at once: no exit from a deep idle state, and on a virtual machine
+    no halted virtual CPU for the host to schedule again (the README gives what it saved
+    where armdrive was measured). The request is system-wide and ends with the block; the
+    CPUs then idle as before. It costs power while held: idle CPUs spin.
+
+    Yields what was held, for the run's summary: ``"0 us"``, or ``"not held"`` with the
+    reason (``limit`` None, no such device: not Linux, or not permitted: not root).
+    """
+    if limit is None:
+        yield "not held (none asked for)"
+        return
+    microseconds = min(max(round(limit * 1e6), 0), _MAX_REQUEST)
+    try:
+        request = os.open(device, os.O_WRONLY)
+    except OSError as exc:
+        yield f"not held ({device}: {exc.strerror})"
+        return
+    try:
+        try:
+            os.write(request, struct.pack("=i", microseconds))
+        except OSError as exc:
+            refused: str | None = f"not held ({device}: {exc.strerror})"
+        else:
+            refused = None
+        yield refused or f"{microseconds} us"
+    finally:
+        os.close(request)

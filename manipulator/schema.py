@@ -336,6 +336,10 @@ class StreamSpec(Strict):
     # The loop's thread runs under SCHED_FIFO at this priority where the OS permits it
     # (root, or an rtprio limit); 0: normal scheduling. 50 as ros2_control's default.
     realtime_priority: Annotated[int, Field(ge=0, le=99)] = 50
+    # While it runs, every CPU is kept out of idle states slower to leave than this (Linux's
+    # PM QoS, /dev/cpu_dma_latency, where permitted: root); 0, as cyclictest's default: idle
+    # CPUs poll instead of halting. null leaves the CPUs' idle states alone.
+    cpu_wakeup_latency: Annotated[Time, Field(ge=0)] | None = 0.0
 
 
 class RobotSpec(Strict):

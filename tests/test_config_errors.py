@@ -652,3 +652,27 @@ def test_loaded_config_is_frozen() -> None:
     spec = load_robot(EXAMPLE).spec
     with pytest.raises(ValueError, match="frozen"):
         spec.name = "renamed"  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(
+    ("given", "held"), [(None, 0.0), ("20 us", 20e-6), ("0.5 ms", 5e-4), ("null", None)]
+)
+def test_the_cpu_wakeup_latency_is_a_time_or_null(given: str | None, held: float | None) -> None:
+    """stream.cpu_wakeup_latency: 0 when not given; a time in any unit; null to hold none."""
+    text = example_text() + (
+        "" if given is None else f"\nstream: {{cpu_wakeup_latency: {given}}}\n"
+    )
+    latency = robot_from_text(text, source="ok.yaml").spec.stream.cpu_wakeup_latency
+    assert latency == (None if held is None else pytest.approx(held, rel=1e-12))
+
+
+@pytest.mark.parametrize(
+    ("given", "problem"),
+    [
+        ("-5 us", "must be >= 0, got '-5 us'"),
+        ("3 kg", "expected a time (convertible to s), got '3 kg'"),
+    ],
+)
+def test_a_bad_cpu_wakeup_latency_is_one_line(given: str, problem: str) -> None:
+    text = example_text() + f"\nstream: {{cpu_wakeup_latency: {given}}}\n"
+    assert str(problems_of(text)) == f"bad.yaml: stream.cpu_wakeup_latency (line 59): {problem}"

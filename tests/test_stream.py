@@ -34,6 +34,7 @@ from drives.stream import StreamLoop, StreamSummary
 from manipulator import Robot, robot_from_text
 from tests.conftest import CONFIGS, ROOT
 from tests.test_relay import armdrive
+from tests.test_timing import held_by, pm_qos
 
 SIZED = ["example_3a", "dc_arm", "stepper_arm", "odrive_arm"]
 QUICK_STOP = 0x0002
@@ -55,6 +56,37 @@ def robot(name: str, patient: bool = False, **stream: object) -> Robot:
         settings = ", ".join(f"{key}: {value}" for key, value in stream.items())
         text += f"\nstream: {{{settings}}}\n"
     return robot_from_text(text, source=f"{name}.yaml")
+
+
+@pm_qos
+@pytest.mark.parametrize(
+    ("latency", "held"), [(None, "0 us"), ("null", "not held (none asked for)")]
+)
+def test_the_loop_holds_the_cpus_wakeup_latency_while_it_streams_and_not_after(
+    latency: str | None, held: str
+) -> None:
+    """stream.cpu_wakeup_latency (0 by default) is requested for the cycles and released
+    after; null requests nothing. Watched from another thread as the loop runs."""
+    stream = {} if latency is None else {"cpu_wakeup_latency": latency}
+    bot = robot("example_3a", patient=True, **stream)
+    seen: list[int] = []
+    stop = threading.Event()
+
+    def watch() -> None:
+        while not stop.wait(0.005):
+            seen.append(held_by())
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    try:
+        summary = run_stream(bot)
+    finally:
+        stop.set()
+        watcher.join()
+    assert summary.faults == [], summary.faults
+    assert summary.as_json()["timing"]["cpu_wakeup_latency"] == held
+    assert max(seen) == (1 if latency is None else 0)
+    assert held_by() == 0
 
 
 @pytest.mark.parametrize("name", SIZED)

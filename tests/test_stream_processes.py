@@ -15,6 +15,7 @@ import pytest
 
 from tests.conftest import CONFIGS, ROOT
 from tests.test_relay import armdrive
+from tests.test_timing import held_within, pm_qos_requestable
 
 TIMEOUT = 60.0
 
@@ -86,6 +87,8 @@ def test_stream_through_the_relay_to_simulated_drives_in_another_process(
         assert drives.stderr is not None
         banner = drives.stderr.readline()
         assert "simulated drives of" in banner, banner
+        if pm_qos_requestable():  # the drives keep the CPUs as quick to wake as the loop
+            assert held_within(drives.pid, 1)
         done = run("stream", config, *bus, "--json", "--record", str(tmp_path / "run.mcap"))
     finally:
         drives.terminate()
