@@ -190,7 +190,10 @@ def relay_floor(bus: Any, seconds: float, rate: float = 1000.0) -> dict[str, flo
     frames of armdrive's cycle, pre-formatted), as armdrive's relay cycle makes them (no
     quick-ACK re-arms: drives.socketcand_client says why): that cycle without its Python
     work. The drives (NMT started again, after the run before this one stopped them)
-    answer each SYNC with their TPDO1s. Returns CPU per cycle and the bytes read a cycle."""
+    answer each SYNC with their TPDO1s. Returns CPU per cycle, the bytes read a cycle, and
+    the floor's misses by armdrive's rules (a cycle started more than a period late, or
+    whose read found nothing since the last: feedback late): what any loop through the
+    relay misses here, the host's and the peers' share alone."""
     import socket
 
     from drives.timing import tighten_timer_slack
@@ -201,23 +204,30 @@ def relay_floor(bus: Any, seconds: float, rate: float = 1000.0) -> dict[str, flo
     cycle_frames = b"< send 201 4 00 00 00 00 >< send 202 6 00 00 00 00 00 00 >< send 080 0  >"
     period = 1.0 / rate
     cycles = int(seconds * rate)
-    read = 0
+    late = np.empty(cycles)
+    got = np.zeros(cycles)
     tighten_timer_slack()
     with as_the_loop_runs():
         cpu = time.thread_time()
         start = time.monotonic() + period
         for k in range(cycles):
-            pause = start + k * period - time.monotonic()
+            deadline = start + k * period
+            pause = deadline - time.monotonic()
             if pause > 0:
                 time.sleep(pause)
+            late[k] = time.monotonic() - deadline
             time.thread_time()
             try:  # noqa: SIM105 (contextlib.suppress would add its calls to the floor)
-                read += len(sock.recv(65536, socket.MSG_DONTWAIT))
+                got[k] = len(sock.recv(65536, socket.MSG_DONTWAIT))
             except BlockingIOError:
                 pass
             sock.sendall(cycle_frames)
         cpu = time.thread_time() - cpu
-    return {"cpu_loop": cpu / cycles, "bytes_read": read / cycles}
+    read = int(got.sum())
+    stale = got == 0
+    stale[0] = False  # nothing was asked for before the first cycle
+    figures = _figures(late, period, cpu / cycles, cpu / cycles, stale)
+    return {**figures, "bytes_read": read / cycles}
 
 
 def relay_essentials(bus: Any, robot: Robot, seconds: float, rate: float = 1000.0) -> float:
@@ -767,13 +777,15 @@ def main() -> None:
             bus = relay.bus()
             row(label, loop(robot, bus))
             if loop is ours:
-                calls = relay_floor(bus, min(args.seconds, 10.0))
+                calls = relay_floor(bus, args.seconds)
                 print(
                     "    the relay cycle's system calls alone (sleep, CPU clock, one read of "
                     f"{calls['bytes_read']:.0f} bytes a cycle, one write of the cycle's three "
                     f"frames): {calls['cpu_loop'] * 1e6:.0f} us of CPU "
                     f"a cycle; armdrive's own work on top: "
-                    f"{(rows[label]['cpu_loop'] - calls['cpu_loop']) * 1e6:.0f} us"
+                    f"{(rows[label]['cpu_loop'] - calls['cpu_loop']) * 1e6:.0f} us; that floor "
+                    f"missed {calls['missed']:.2f} % ({calls['missed_feedback']:.2f} % feedback "
+                    f"late) in {args.seconds:g} s"
                 )
                 flat = relay_essentials(bus, robot, min(args.seconds, 10.0))
                 print(
