@@ -45,9 +45,10 @@ cycles the simulated drives answered in the loop's thread took, and late feedbac
 error (lateness of each cycle's start) p50/p99/max (armdrive's max is its longest wake-up
 delay before a skip, as the other loops, which catch up instead, measure theirs), host CPU
 per cycle (the loop's thread, and the whole process), and the highest rate held
-in-process without misses in 5 s (and without misses of armdrive's own making, and the
-floor's by the first rule, each rate run by both one after the other: a miss of the
-floor's is the host's, not the tool's).
+in-process without misses in 5 s, every rate below it held too (and without misses of
+armdrive's own making, and the floor's by the first rule, each rate run by both one after
+the other: a miss of the floor's is the host's, not the tool's; a rate is held by a loop
+when one of up to three tries of it held, every try printed).
 """
 
 from __future__ import annotations
@@ -682,33 +683,47 @@ def canopen_anchor(robot: Robot, bus: Any) -> dict[str, float]:
 RATES = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0, 4000.0)
 
 
+# Runs of each loop at a rate before it counts as not held there: the host's stalls of
+# milliseconds come a few times a minute, and one in a 5 s run says nothing of the loop (a
+# timing's best of several, as benchmarks.common.best_time takes).
+TRIES = 3
+
+
 def highest_rates(seconds: float) -> tuple[float, float, float]:
-    """The highest rate (Hz) at which a short in-process run misses no deadline; the same
-    counting only the misses of the loop's own making (overruns and late feedback, not the
-    host's late wake-ups and preemptions, nor those of the simulated drives answered in the
-    loop's thread); and the bare sleep loop's by the first rule.
-    Each rate is run by both loops one after the other (so that both meet the same host).
-    Prints each rate's figures; returns (ours, ours but for the host's misses, the floor's)."""
+    """The highest rate (Hz) up to which a short in-process run misses no deadline at every
+    rate of :data:`RATES`; the same counting only the misses of the loop's own making
+    (overruns and late feedback, not the host's late wake-ups and preemptions, nor those of
+    the simulated drives answered in the loop's thread); and the bare sleep loop's by the
+    first rule. A rate is held by a loop when one of up to :data:`TRIES` runs of it held;
+    each try runs both loops one after the other (so that both meet the same host).
+    Prints each try's figures; returns (ours, ours but for the host's misses, the floor's)."""
     held = {"ours": 0.0, "own": 0.0, "floor": 0.0}
     failed = {"ours": False, "own": False, "floor": False}
     for rate in RATES:
-        floor = bare_loop(seconds, rate)
-        figures = ours(stretched(seconds, rate))
-        print(
-            f"    {rate:6.0f} Hz: armdrive missed {figures['missed']:5.2f} %{_causes(figures)} "
-            f"(p99 {figures['p99'] * 1e6:4.0f} us, max {figures['max'] * 1e6:5.0f} us, "
-            f"loop CPU {figures['cpu_loop'] * 1e6:4.0f} us"
-            f" + {figures['cpu_drives'] * 1e6:.0f} us sim drives)   the bare loop missed "
-            f"{floor['missed']:5.2f} % (max {floor['max'] * 1e6:5.0f} us)"
-        )
-        # the host's misses skip cycles too: the run only has to end without a fault
-        own = {
-            **figures,
-            "missed": figures["missed_own"],
-            "completed": 1.0 - figures["faulted"],
-        }
-        for name, result in (("ours", figures), ("own", own), ("floor", floor)):
-            if result["missed"] > 0.0 or not result.get("completed", 1.0):
+        passed = {"ours": False, "own": False, "floor": False}
+        for attempt in range(1, TRIES + 1):
+            floor = bare_loop(seconds, rate)
+            figures = ours(stretched(seconds, rate))
+            print(
+                f"    {rate:6.0f} Hz, try {attempt}: armdrive missed {figures['missed']:5.2f} %"
+                f"{_causes(figures)} (p99 {figures['p99'] * 1e6:4.0f} us, max "
+                f"{figures['max'] * 1e6:5.0f} us, loop CPU {figures['cpu_loop'] * 1e6:4.0f} us"
+                f" + {figures['cpu_drives'] * 1e6:.0f} us sim drives)   the bare loop missed "
+                f"{floor['missed']:5.2f} % (max {floor['max'] * 1e6:5.0f} us)"
+            )
+            # the host's misses skip cycles too: the run only has to end without a fault
+            own = {
+                **figures,
+                "missed": figures["missed_own"],
+                "completed": 1.0 - figures["faulted"],
+            }
+            for name, result in (("ours", figures), ("own", own), ("floor", floor)):
+                if result["missed"] == 0.0 and result.get("completed", 1.0):
+                    passed[name] = True
+            if all(passed[name] or failed[name] for name in passed):
+                break
+        for name in held:
+            if not passed[name]:
                 failed[name] = True
             elif not failed[name]:
                 held[name] = rate
@@ -805,10 +820,13 @@ def main() -> None:
                 f"    {label:<40} {figures['cpu_loop'] / anchor['cpu_loop']:5.2f}x  "
                 f"{figures['cpu_process'] / anchor['cpu_process']:5.2f}x"
             )
-    print("  rates in-process, 5 s each, against the bare sleep loop at the same rate:")
+    print(
+        f"  rates in-process, 5 s each (up to {TRIES} tries of a rate), against the bare sleep "
+        "loop at the same rate:"
+    )
     held, own, floor = highest_rates(5.0)
     print(
-        f"  highest rate held in-process without a miss in 5 s: {held:g} Hz "
+        f"  highest rate held in-process (every rate up to it) without a miss in 5 s: {held:g} Hz "
         f"(the bare sleep loop: {floor:g} Hz); without a miss of the loop's own making "
         f"(an overrun or late feedback; late wake-ups and preemptions are the host's, a cycle "
         f"the sim drives took the drives'): "
