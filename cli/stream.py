@@ -202,6 +202,8 @@ def _report(summary: StreamSummary, json_output: bool) -> None:
                 if summary.drives_cpu_per_cycle
                 else ""
             )
+            + f"; scheduling {summary.scheduling}, CPU wake-up latency "
+            f"{summary.cpu_wakeup_latency}"
         ),
     )
     if summary.record:

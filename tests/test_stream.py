@@ -973,7 +973,14 @@ def test_the_report_names_what_the_missed_deadlines_were_lost_to(
     summary.cycles = summary.planned_cycles = 100
     summary.missed_deadlines, summary.late_wakes, summary.overruns = 3, 2, 1
     summary.wake_delay_max = 2.6e-3
+    summary.scheduling = "normal (SCHED_FIFO 50 not permitted: Operation not permitted)"
+    summary.cpu_wakeup_latency = "not held (/dev/cpu_dma_latency: Permission denied)"
     _report(summary, json_output=False)
     out = " ".join(capsys.readouterr().out.split())  # as the table wraps it, unwrapped
     assert "3 missed deadlines (2 late wake-ups, 1 overrun)" in out
     assert "longest wake-up delay 2600 us" in out
+    # what the loop ran under, where it could not have what it asked for too
+    assert (
+        "scheduling normal (SCHED_FIFO 50 not permitted: Operation not permitted), CPU "
+        "wake-up latency not held (/dev/cpu_dma_latency: Permission denied)"
+    ) in out
