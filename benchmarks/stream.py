@@ -192,9 +192,10 @@ def relay_floor(bus: Any, seconds: float, rate: float = 1000.0) -> dict[str, flo
     quick-ACK re-arms: drives.socketcand_client says why): that cycle without its Python
     work. The drives (NMT started again, after the run before this one stopped them)
     answer each SYNC with their TPDO1s. Returns CPU per cycle, the bytes read a cycle, and
-    the floor's misses by armdrive's rules (a cycle started more than a period late, or
-    whose read found nothing since the last: feedback late): what any loop through the
-    relay misses here, the host's and the peers' share alone."""
+    the floor's misses by armdrive's rules (a start more than a period late skips to the
+    cycle then due, each skipped missed; a cycle whose read found nothing since the last
+    has its feedback late): what any loop through the relay misses here, the host's and
+    the peers' share alone."""
     import socket
 
     from drives.timing import tighten_timer_slack
@@ -205,30 +206,48 @@ def relay_floor(bus: Any, seconds: float, rate: float = 1000.0) -> dict[str, flo
     cycle_frames = b"< send 201 4 00 00 00 00 >< send 202 6 00 00 00 00 00 00 >< send 080 0  >"
     period = 1.0 / rate
     cycles = int(seconds * rate)
-    late = np.empty(cycles)
+    late = np.zeros(cycles)
     got = np.zeros(cycles)
+    skipped = np.zeros(cycles, dtype=bool)
+    ran = 0
     tighten_timer_slack()
     with as_the_loop_runs():
         cpu = time.thread_time()
         start = time.monotonic() + period
-        for k in range(cycles):
+        k = 0
+        while k < cycles:
             deadline = start + k * period
             pause = deadline - time.monotonic()
             if pause > 0:
                 time.sleep(pause)
-            late[k] = time.monotonic() - deadline
+            lateness = time.monotonic() - deadline
+            if lateness > period:  # as armdrive's loop: skip to the cycle now due, not
+                behind = min(int(lateness // period), cycles - k)  # catch up in a burst
+                skipped[k : k + behind] = True
+                k += behind
+                if k == cycles:
+                    break
+                lateness -= behind * period
+            late[k] = lateness
             time.thread_time()
             try:  # noqa: SIM105 (contextlib.suppress would add its calls to the floor)
                 got[k] = len(sock.recv(65536, socket.MSG_DONTWAIT))
             except BlockingIOError:
                 pass
             sock.sendall(cycle_frames)
+            ran += 1
+            k += 1
         cpu = time.thread_time() - cpu
-    read = int(got.sum())
-    stale = got == 0
+    stale = (got == 0) & ~skipped
     stale[0] = False  # nothing was asked for before the first cycle
-    figures = _figures(late, period, cpu / cycles, cpu / cycles, stale)
-    return {**figures, "bytes_read": read / cycles}
+    figures = _figures(late, period, cpu / ran, cpu / ran, stale)
+    missed = skipped | stale | (late > period)
+    return {
+        **figures,
+        "missed": 100.0 * float(np.mean(missed)),
+        "missed_feedback": 100.0 * float(np.mean(stale)),
+        "bytes_read": float(got.sum()) / ran,
+    }
 
 
 def relay_essentials(bus: Any, robot: Robot, seconds: float, rate: float = 1000.0) -> float:
