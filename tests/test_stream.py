@@ -660,25 +660,34 @@ def test_a_late_wake_up_is_told_apart_from_an_overrun(
     period = 1.0 / bot.spec.trajectory.rate
     idles = itertools.count()
     sleep = Network.idle
-    send = StreamLoop._send
     woken_late = [False]
+    worked = [0]
 
     def idle(self: Network, seconds: float) -> None:
         woken_late[0] = next(idles) == 200
         sleep(self, seconds + (delay * period if woken_late[0] else 0.0))
 
-    def working_send(self: StreamLoop, *args: Any) -> Any:
-        if woken_late[0]:  # the loop's own work, on the CPU: not a wait
-            woken_late[0] = False
-            end = time.thread_time() + 0.1 * period
-            while time.thread_time() < end:
-                pass
-        return send(self, *args)
+    def working(send: Callable[..., Any]) -> Callable[..., Any]:
+        """``send`` after a tenth of a period of the loop's own work, on the CPU (not a
+        wait), in the cycle woken late: the Python cycle's send and the compiled cycle's."""
+
+        def working_send(*args: Any) -> Any:
+            if woken_late[0]:
+                woken_late[0] = False
+                worked[0] += 1
+                end = time.thread_time() + 0.1 * period
+                while time.thread_time() < end:
+                    pass
+            return send(*args)
+
+        return working_send
 
     monkeypatch.setattr(Network, "idle", idle)
-    monkeypatch.setattr(StreamLoop, "_send", working_send)
+    monkeypatch.setattr(StreamLoop, "_send", working(StreamLoop._send))
+    monkeypatch.setattr(Network, "send_frames", working(Network.send_frames))
     summary = run_stream(bot)
     assert summary.faults == [], summary.faults
+    assert worked == [1]  # the cycle woken late did its tenth of a period
     assert summary.late_wakes >= lost  # (an overrun, were it miscounted so)
     assert summary.wake_delay_max >= delay * period
     assert summary.lateness_max < period  # the cycles that ran: each within its period
