@@ -49,7 +49,7 @@ from drives.mcap_recording import McapRecording, McapSink  # noqa: E402
 from drives.recorder import Recorder  # noqa: E402
 from drives.replay import load_recording, replay_summary  # noqa: E402
 from drives.stream import CycleRecord  # noqa: E402
-from drives.timing import cpu_wakeup_latency, realtime  # noqa: E402
+from drives.timing import loop_scheduling  # noqa: E402
 from manipulator import load_robot  # noqa: E402
 from manipulator.robot import Robot  # noqa: E402
 from manipulator.trajectory import Trajectory, plan  # noqa: E402
@@ -110,10 +110,7 @@ def loop_stand_in(
     plan_q = trajectory.q.tolist()
     plan_tau = trajectory.tau.tolist()
     spec = robot.spec.stream
-    with (  # as the loop runs
-        realtime(spec.realtime_priority),
-        cpu_wakeup_latency(spec.cpu_wakeup_latency),
-    ):
+    with loop_scheduling(spec.realtime_priority, spec.cpu_wakeup_latency):  # as the loop runs
         cpu0 = time.process_time()
         t0 = time.perf_counter() + PERIOD
         clock = time.perf_counter

@@ -114,9 +114,9 @@ def as_the_loop_runs(wakeup_latency: float | None = HELD) -> Iterator[None]:
     at stream.realtime_priority's default, and the CPUs' wake-up latency held at
     ``wakeup_latency`` (stream.cpu_wakeup_latency's default; None: left alone). Both where
     permitted."""
-    from drives.timing import cpu_wakeup_latency, realtime
+    from drives.timing import loop_scheduling
 
-    with realtime(StreamSpec().realtime_priority), cpu_wakeup_latency(wakeup_latency):
+    with loop_scheduling(StreamSpec().realtime_priority, wakeup_latency):
         yield
 
 

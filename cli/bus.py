@@ -69,8 +69,7 @@ def serve(
         import time
 
         from drives.relay import run_relay
-        from drives.timing import cpu_wakeup_latency as held_wakeup_latency
-        from drives.timing import realtime
+        from drives.timing import loop_scheduling
 
         handler = logging.StreamHandler(sys.stderr)
         handler.setFormatter(logging.Formatter("relay: %(message)s"))
@@ -93,10 +92,8 @@ def serve(
 
         started = time.monotonic()
         try:
-            with (
-                realtime(realtime_priority),
-                held_wakeup_latency(None if cpu_wakeup_latency < 0 else cpu_wakeup_latency * 1e-6),
-            ):
+            wakeup_latency = None if cpu_wakeup_latency < 0 else cpu_wakeup_latency * 1e-6
+            with loop_scheduling(realtime_priority, wakeup_latency):
                 stats = run_relay(host, port, on_ready=ready)
         finally:
             relay_log.removeHandler(handler)

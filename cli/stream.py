@@ -258,17 +258,14 @@ def sim_drives(
                 timer.start()
             import gc
 
-            from drives.timing import cpu_wakeup_latency, realtime
+            from drives.timing import loop_scheduling
 
             gc.collect()
             gc.disable()
             # a drive answers a SYNC at once: the serving thread at the loop's priority, and
             # the CPUs kept as quick to wake as the loop keeps them
             spec = robot.spec.stream
-            with (
-                realtime(spec.realtime_priority),
-                cpu_wakeup_latency(spec.cpu_wakeup_latency),
-            ):
+            with loop_scheduling(spec.realtime_priority, spec.cpu_wakeup_latency):
                 drives.serve(stop)
             drives.close()
         finally:

@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from drives.drive import Drive, DriveError, DriveSet, DriveState, Network
-from drives.timing import cpu_wakeup_latency, realtime, tighten_timer_slack
+from drives.timing import loop_scheduling, tighten_timer_slack
 from manipulator.control import ComputedTorque, MotorReferences, ScalarDynamics
 from manipulator.error_bound import critical_damping, tracking_error_bound
 
@@ -382,9 +382,9 @@ class StreamLoop:
             self._stop_all(summary)
             return summary
         spec = self.robot.spec.stream
-        with (
-            realtime(spec.realtime_priority) as scheduling,
-            cpu_wakeup_latency(spec.cpu_wakeup_latency) as wakeup_latency,
+        with loop_scheduling(spec.realtime_priority, spec.cpu_wakeup_latency) as (
+            scheduling,
+            wakeup_latency,
         ):
             if compiled is not None and compiled.whole:
                 cycles, cpu, guest = self._compiled_cycles(summary, lateness, compute, compiled)

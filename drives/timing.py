@@ -80,12 +80,22 @@ def cpu_wakeup_latency(limit: float | None, device: str = CPU_DMA_LATENCY) -> It
         yield f"not held ({device}: {exc.strerror})"
         return
     try:
-        try:
-            os.write(request, struct.pack("=i", microseconds))
-        except OSError as exc:
-            refused: str | None = f"not held ({device}: {exc.strerror})"
-        else:
-            refused = None
-        yield refused or f"{microseconds} us"
+        os.write(request, struct.pack("=i", microseconds))
+    except OSError as exc:
+        os.close(request)
+        yield f"not held ({device}: {exc.strerror})"
+        return
+    try:
+        yield f"{microseconds} us"
     finally:
         os.close(request)
+
+
+@contextmanager
+def loop_scheduling(priority: int, wakeup_latency: float | None) -> Iterator[tuple[str, str]]:
+    """What a thread keeping a cycle runs under for the block: :func:`realtime` at
+    ``priority`` and :func:`cpu_wakeup_latency` at ``wakeup_latency`` (a config's
+    ``stream.realtime_priority`` and ``stream.cpu_wakeup_latency``). Yields what each
+    says it held, for the run's summary."""
+    with realtime(priority) as scheduling, cpu_wakeup_latency(wakeup_latency) as held:
+        yield scheduling, held
